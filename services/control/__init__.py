@@ -1,0 +1,1 @@
+"""The control service (see its README.md)."""

@@ -1,0 +1,1 @@
+"""The intent service (see its README.md)."""

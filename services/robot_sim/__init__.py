@@ -1,0 +1,1 @@
+"""The robot_sim service (see its README.md)."""

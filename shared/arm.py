@@ -1,0 +1,91 @@
+"""The Sawyer arm's kinematic chain, limits and collision capsules: one source for sim and planner.
+
+robot_sim builds its MuJoCo model from these numbers and the planner's vectorised forward kinematics
+uses the same ones, so both agree by construction (tests check both against the reference FK).
+
+Sources:
+- body offsets, orientations and joint axes: the MuJoCo Menagerie ``rethink_robotics_sawyer`` MJCF
+  (Apache-2.0), itself from Rethink Robotics' ``sawyer_description`` URDF;
+- joint position, velocity and effort limits: ``sawyer_description`` URDF (the real arm's values);
+- collision capsules: the Menagerie model's collision geoms (radius, segment in the link frame).
+
+Every joint rotates about its body's local +z axis. Quaternions are w x y z.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Link:
+    name: str
+    pos: tuple[float, float, float]  # in the parent body's frame
+    quat: tuple[float, float, float, float]  # w x y z, not necessarily normalised (MJCF style)
+    joint: str | None
+    lower: float = 0.0
+    upper: float = 0.0
+    max_velocity: float = 0.0  # rad/s
+    max_effort: float = 0.0  # N m
+    capsules: tuple[tuple[tuple[float, float, float], tuple[float, float, float], float], ...] = ()
+
+
+#: the chain from the base (world frame) to the last link; right_l0 is the first moving body
+CHAIN: tuple[Link, ...] = (
+    Link("right_l0", (0.0, 0.0, 0.08), (1, 0, 0, 0), "right_j0", -3.0503, 3.0503, 1.74, 80.0,
+         (((0, 0, -0.005), (0, 0, 0.25), 0.07),)),
+    Link("right_l1", (0.081, 0.05, 0.237), (1, -1, 1, 1), "right_j1", -3.8095, 2.2736, 1.328, 80.0,
+         (((0, 0, -0.06), (0, 0, 0.13), 0.068),)),
+    Link("right_l2", (0.0, -0.14, 0.1425), (1, 1, 0, 0), "right_j2", -3.0426, 3.0426, 1.957, 40.0,
+         (((0, 0, -0.15), (0, 0, 0.26), 0.055),)),
+    Link("right_l3", (0.0, -0.042, 0.26), (1, -1, 0, 0), "right_j3", -3.0439, 3.0439, 1.957, 40.0,
+         (((0, 0, -0.115), (0, 0, 0.03), 0.055),)),
+    Link("right_l4", (0.0, -0.125, -0.1265), (1, 1, 0, 0), "right_j4", -2.9761, 2.9761, 3.485, 9.0,
+         (((0, 0, -0.13), (0, 0, 0.27), 0.045),)),
+    Link("right_l5", (0.0, 0.031, 0.275), (1, -1, 0, 0), "right_j5", -2.9761, 2.9761, 3.485, 9.0,
+         (((0, 0, -0.02), (0, 0, 0.1), 0.045), ((0, 0, 0.105), (0, -0.082, 0.105), 0.045))),
+    Link("right_l6", (0.0, -0.11, 0.1053), (0.0616248, 0.06163, -0.704416, 0.704416), "right_j6",
+         -4.7124, 4.7124, 4.545, 9.0, (((0, 0, -0.02), (0, 0, 0.02), 0.045),)),
+)
+
+#: the flange (Menagerie ``attachment_site``) in right_l6's frame
+FLANGE_POS = (0.0, 0.0, 0.0245)
+FLANGE_QUAT = (0.0, 0.0, 0.0, 1.0)
+
+JOINT_NAMES: tuple[str, ...] = tuple(link.joint for link in CHAIN if link.joint)
+LOWER = np.array([link.lower for link in CHAIN])
+UPPER = np.array([link.upper for link in CHAIN])
+MAX_VELOCITY = np.array([link.max_velocity for link in CHAIN])
+MAX_EFFORT = np.array([link.max_effort for link in CHAIN])
+DOF = len(JOINT_NAMES)
+
+
+def normalised_quat(q: tuple[float, float, float, float]) -> np.ndarray:
+    arr = np.asarray(q, dtype=float)
+    return arr / np.linalg.norm(arr)
+
+
+def quat_to_mat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a unit quaternion w x y z."""
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def within_limits(q: np.ndarray, margin: float = 0.0) -> bool:
+    q = np.asarray(q)
+    return bool(np.all(q >= LOWER + margin) and np.all(q <= UPPER - margin))
+
+
+#: the ready pose: flange 0.40 m above the table's near grid edge (x 0.50, y 0), pointing down
+READY_Q = np.array([-0.391, -1.5117, 0.0839, 1.9819, -0.0061, 1.1007, 1.4455])
+
+#: the parallel-jaw gripper (the project's own): the tool centre point (between the finger pads)
+#: lies this far along the flange's +z axis; max opening between the pads; its collision capsule
+TCP_OFFSET = 0.13
+GRIPPER_MAX_OPENING = 0.08
+GRIPPER_CAPSULE = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.10), 0.04)  # in the flange frame

@@ -1,0 +1,275 @@
+"""The bus helper: Zenoh sessions from config, typed publish/subscribe/request, safe shutdown.
+
+- Sessions are built from `ZenohConfig` with explicit endpoints and multicast scouting off.
+- `Bus.publish`/`Bus.publisher` encode a `Message`; subscribers decode defensively: a payload that
+  fails to decode is dropped, logged once per key and reason, and counted in ``dropped``.
+- `Bus.request` sends a request message to a queryable and returns its `Reply`.
+- `Bus.close` undeclares every entity before closing the session, so the interpreter can always
+  exit (NOTES.md: a session closed with callbacks still declared hangs at exit). Never open a bus
+  at import time or before a fork.
+
+Callbacks run on Zenoh's threads: keep them short (decode, store, enqueue).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+from collections import Counter
+from collections.abc import Callable
+from typing import Generic, TypeVar
+
+import zenoh
+
+from shared.codec import CodecError
+from shared.config import Settings, ZenohConfig
+from shared.keys import Keys
+from shared.schemas import Message, Reply, SchemaError
+
+log = logging.getLogger("handover.bus")
+
+M = TypeVar("M", bound=Message)
+
+
+class BusError(RuntimeError):
+    """A request that got no usable reply, or a bus that is not open."""
+
+
+def zenoh_config(zc: ZenohConfig, role: str | None = None, connect_timeout_s: float = 10.0) -> zenoh.Config:
+    """The zenoh.Config for a session: ``role`` None (from zc.mode) or ``"router"``."""
+    if zc.file is not None:
+        return zenoh.Config.from_file(str(zc.file))
+    conf = zenoh.Config()
+    mode = role or zc.mode
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    if mode == "router":
+        conf.insert_json5("listen/endpoints", json.dumps([zc.router]))
+    else:
+        conf.insert_json5("connect/endpoints", json.dumps(zc.connect_endpoints))
+        conf.insert_json5("connect/timeout_ms", json.dumps(int(connect_timeout_s * 1000)))
+        if mode == "peer":
+            conf.insert_json5("listen/endpoints", json.dumps(zc.listen))
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(zc.shared_memory)))
+    return conf
+
+
+class Counters:
+    """Thread-safe message counters: received, published, dropped (malformed), plus named extras."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._c: Counter[str] = Counter()
+
+    def inc(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._c[name] += n
+
+    def get(self, name: str) -> int:
+        with self._lock:
+            return self._c[name]
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._c)
+
+
+class Latest(Generic[M]):
+    """Holds the newest decoded message of a stream (thread-safe), for "latest state" inputs."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._msg: M | None = None
+        self._event = threading.Event()
+
+    def set(self, msg: M) -> None:
+        with self._lock:
+            self._msg = msg
+        self._event.set()
+
+    def get(self) -> M | None:
+        with self._lock:
+            return self._msg
+
+    def wait(self, timeout: float) -> M | None:
+        self._event.wait(timeout)
+        return self.get()
+
+
+class Publisher(Generic[M]):
+    def __init__(self, bus: "Bus", key: str, pub: zenoh.Publisher) -> None:
+        self._bus, self.key, self._pub = bus, key, pub
+
+    def put(self, msg: M) -> None:
+        self._pub.put(msg.encode())
+        self._bus.counters.inc("published")
+
+
+class Bus:
+    """One Zenoh session of one service, with typed helpers and counters."""
+
+    def __init__(self, settings: Settings, service: str, counters: Counters | None = None) -> None:
+        self.settings = settings
+        self.service = service
+        self.keys = Keys(settings.workcell)
+        self.counters = counters or Counters()
+        self._session: zenoh.Session | None = None
+        self._entities: list[object] = []
+        self._lock = threading.Lock()
+        self._logged: set[tuple[str, str]] = set()
+
+    # ---- lifecycle ----------------------------------------------------------------------------
+    def open(self, role: str | None = None, connect_timeout_s: float = 10.0) -> "Bus":
+        conf = zenoh_config(self.settings.zenoh, role, connect_timeout_s)
+        self._session = zenoh.open(conf)
+        return self
+
+    def __enter__(self) -> "Bus":
+        if self._session is None:
+            self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise BusError("bus is not open")
+        return self._session
+
+    @property
+    def is_open(self) -> bool:
+        return self._session is not None
+
+    def close(self) -> None:
+        """Undeclare everything, then close the session. Idempotent; never raises."""
+        with self._lock:
+            session, self._session = self._session, None
+            entities, self._entities = self._entities, []
+        for ent in reversed(entities):
+            try:
+                ent.undeclare()  # type: ignore[attr-defined]
+            except Exception as exc:  # already gone: nothing to undo
+                log.debug("undeclare failed: %s", exc)
+        if session is not None:
+            try:
+                session.close()
+            except Exception as exc:
+                log.warning("closing the zenoh session failed: %s", exc)
+
+    def _keep(self, ent: object) -> object:
+        with self._lock:
+            self._entities.append(ent)
+        return ent
+
+    # ---- decoding -----------------------------------------------------------------------------
+    def decode(self, key: str, msg_type: type[M], payload: bytes) -> M | None:
+        """Decode or drop: returns None (logged, counted) for a malformed or invalid payload."""
+        self.counters.inc("received")
+        try:
+            return msg_type.decode(payload)
+        except (CodecError, SchemaError) as exc:
+            self.counters.inc("dropped")
+            reason = str(exc).split(":")[0]
+            if (key, reason) not in self._logged:
+                self._logged.add((key, reason))
+                log.warning("dropped malformed %s on %s: %s", msg_type.__name__, key, exc)
+            return None
+
+    # ---- publish / subscribe ------------------------------------------------------------------
+    def publisher(self, key: str, express: bool = False) -> Publisher:
+        pub = self.session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK, express=express)
+        self._keep(pub)
+        return Publisher(self, key, pub)
+
+    def publish(self, key: str, msg: Message) -> None:
+        self.session.put(key, msg.encode(), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.counters.inc("published")
+
+    def subscribe(self, key: str, msg_type: type[M], callback: Callable[[M], None]) -> None:
+        """Call ``callback(msg)`` on Zenoh's thread for every valid message on ``key``."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            msg = self.decode(str(sample.key_expr), msg_type, sample.payload.to_bytes())
+            if msg is None:
+                return
+            try:
+                callback(msg)
+            except Exception:
+                self.counters.inc("callback_errors")
+                log.exception("subscriber callback for %s failed", key)
+
+        self._keep(self.session.declare_subscriber(key, on_sample))
+
+    def subscribe_latest(self, key: str, msg_type: type[M]) -> Latest[M]:
+        latest: Latest[M] = Latest()
+        self.subscribe(key, msg_type, latest.set)
+        return latest
+
+    def subscribe_queue(self, key: str, msg_type: type[M], maxsize: int = 1000) -> "queue.Queue[M]":
+        """Valid messages on ``key`` go into a queue; when it is full the oldest is discarded."""
+        q: queue.Queue[M] = queue.Queue(maxsize=maxsize)
+
+        def put(msg: M) -> None:
+            while True:
+                try:
+                    q.put_nowait(msg)
+                    return
+                except queue.Full:
+                    try:
+                        q.get_nowait()
+                        self.counters.inc("queue_overflow")
+                    except queue.Empty:
+                        pass
+
+        self.subscribe(key, msg_type, put)
+        return q
+
+    # ---- request / reply ----------------------------------------------------------------------
+    def queryable(self, key: str, request_type: type[M], handler: Callable[[M], Reply]) -> None:
+        """Answer requests on ``key``; a malformed request or a failing handler gets an error reply."""
+
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            req = self.decode(key, request_type, payload)
+            if req is None:
+                reply = Reply(t=0.0, ok=False, error=f"malformed {request_type.__name__} request")
+            else:
+                try:
+                    reply = handler(req)
+                except Exception as exc:
+                    log.exception("handler for %s failed", key)
+                    reply = Reply(t=req.t, ok=False, error=f"{type(exc).__name__}: {exc}")
+            query.reply(key, reply.encode())
+            self.counters.inc("replied")
+
+        self._keep(self.session.declare_queryable(key, on_query))
+
+    def request(self, key: str, req: Message, timeout: float = 2.0) -> Reply:
+        """Send ``req`` to the queryable on ``key`` and return its reply (BusError if none)."""
+        replies = self.session.get(key, payload=req.encode(), timeout=timeout)
+        errors = []
+        for r in replies:
+            if r.ok is not None:
+                reply = self.decode(key, Reply, r.ok.payload.to_bytes())
+                if reply is not None:
+                    return reply
+                errors.append("malformed reply")
+            else:
+                errors.append(r.err.payload.to_bytes().decode("utf-8", "replace"))
+        raise BusError(f"no reply on {key}" + (f": {'; '.join(errors)}" if errors else " (no queryable)"))
+
+    # ---- liveliness ---------------------------------------------------------------------------
+    def declare_token(self, key: str) -> None:
+        self._keep(self.session.liveliness().declare_token(key))
+
+    def alive_services(self, timeout: float = 1.0) -> set[str]:
+        """Names of the services whose liveliness token is currently declared."""
+        names = set()
+        for r in self.session.liveliness().get(self.keys.alive_all, timeout=timeout):
+            if r.ok is not None:
+                names.add(str(r.ok.key_expr).rsplit("/", 1)[-1])
+        return names

@@ -1,0 +1,220 @@
+"""Typed configuration shared by every service.
+
+One `Settings` object holds the workcell name, the placement grid, the Zenoh endpoints, the stream
+rates and one section per service. Values come, lowest priority first, from:
+
+1. the defaults below,
+2. a TOML config file (``--config FILE`` or ``HANDOVER_CONFIG=FILE``),
+3. environment variables ``HANDOVER_<SECTION>__<FIELD>`` (e.g. ``HANDOVER_GRID__N=10``,
+   ``HANDOVER_WORKCELL=wc1``; lists and objects as JSON),
+4. command-line overrides ``--set section.field=value`` (value parsed as JSON when it parses,
+   else taken as a string).
+
+Services call `load_settings(argv)`; tests build `Settings(...)` directly.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+from typing import Any, Literal, Sequence
+
+from pydantic import BaseModel, Field, field_validator
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
+
+
+class GridConfig(BaseModel):
+    """The n x m placement grid on the table, in the world (= robot base) frame."""
+
+    n: int = Field(5, ge=1, le=100, description="cells along x (away from the robot)")
+    m: int = Field(10, ge=1, le=200, description="cells along y")
+    cell: float = Field(0.08, gt=0.0, le=0.5, description="cell edge length, metres")
+    x0: float = Field(0.45, description="x of the grid's near edge (robot side), metres")
+    y_center: float = Field(0.0, description="y of the grid's centre line, metres")
+    table_z: float = Field(0.0, description="height of the table top in the world frame, metres")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (self.n, self.m)
+
+    def cell_center(self, i: int, j: int) -> tuple[float, float]:
+        """World (x, y) of the centre of cell (i, j)."""
+        x = self.x0 + (i + 0.5) * self.cell
+        y = self.y_center - 0.5 * self.m * self.cell + (j + 0.5) * self.cell
+        return (x, y)
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int] | None:
+        """The cell containing world point (x, y), or None when it is off the grid."""
+        i = int((x - self.x0) // self.cell)
+        j = int((y - (self.y_center - 0.5 * self.m * self.cell)) // self.cell)
+        if 0 <= i < self.n and 0 <= j < self.m:
+            return (i, j)
+        return None
+
+    def contains(self, i: int, j: int) -> bool:
+        return 0 <= i < self.n and 0 <= j < self.m
+
+
+class ZenohConfig(BaseModel):
+    """How a service joins the Zenoh network.
+
+    - ``client`` (default): connect to the router(s) in ``connect`` (default: ``router``).
+    - ``peer``: listen on ``listen`` and connect to ``connect``; scouting stays off.
+    - ``file``: a full Zenoh JSON5 config file (multi-host deployments), used as is.
+    Multicast scouting is always disabled unless a config file enables it.
+    """
+
+    mode: Literal["client", "peer"] = "client"
+    router: str = "tcp/127.0.0.1:7447"
+    connect: list[str] | None = None
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:0"])
+    file: Path | None = None
+    shared_memory: bool = True
+
+    @property
+    def connect_endpoints(self) -> list[str]:
+        return list(self.connect) if self.connect is not None else [self.router]
+
+
+class RatesConfig(BaseModel):
+    robot_state_hz: float = Field(100.0, gt=0)
+    skeleton_hz: float = Field(30.0, gt=0)
+    camera_hz: float = Field(30.0, gt=0)
+    heartbeat_s: float = Field(0.5, gt=0)
+    heartbeat_timeout_s: float = Field(2.0, gt=0)
+
+
+class SimConfig(BaseModel):
+    mode: Literal["realtime", "lockstep"] = "realtime"
+    rate: float = Field(1.0, gt=0, le=100, description="sim seconds per wall second in realtime mode")
+    timestep: float = Field(0.002, gt=0, le=0.01)
+    cameras: bool = True
+    camera_width: int = Field(320, ge=16, le=1920)
+    camera_height: int = Field(240, ge=16, le=1080)
+    watchdog_s: float = Field(0.5, gt=0, description="decelerate when no trajectory arrives for this long mid-motion")
+
+
+class PerceptionConfig(BaseModel):
+    source: Literal["truth", "camera"] = "truth"
+    gaze_tilt_deg: float = Field(30.0, ge=0, le=89)
+
+
+class IntentConfig(BaseModel):
+    checkpoint: Path | None = None
+    history: int = Field(10, ge=1, description="h: number of maps in the weighted prediction")
+    decay: float = Field(0.1, ge=0, lt=1, description="eps: weight decay per older map")
+    gap_reset_s: float = Field(0.5, gt=0, description="reset the hidden state after a gap in features")
+
+
+class PlannerConfig(BaseModel):
+    mode: Literal["preemptive", "reactive"] = "preemptive"
+    gamma: float = Field(0.3, ge=0, le=1, description="execution limit on p_hat for predictive actions")
+    tol_x_cells: int = Field(1, ge=0)
+    tol_y_cells: int = Field(2, ge=0)
+
+
+class ControlConfig(BaseModel):
+    host: str = "127.0.0.1"
+    port: int = Field(8080, ge=1, le=65535)
+    db: Path = Path("var/handover.db")
+    api_token: str | None = None
+
+
+class Settings(BaseSettings):
+    """Every setting of the system; see the module docstring for how to override them."""
+
+    model_config = SettingsConfigDict(env_prefix="HANDOVER_", env_nested_delimiter="__", extra="forbid")
+
+    workcell: str = Field("wc0", pattern=r"^[A-Za-z0-9_-]+$")
+    grid: GridConfig = Field(default_factory=GridConfig)
+    zenoh: ZenohConfig = Field(default_factory=ZenohConfig)
+    rates: RatesConfig = Field(default_factory=RatesConfig)
+    sim: SimConfig = Field(default_factory=SimConfig)
+    perception: PerceptionConfig = Field(default_factory=PerceptionConfig)
+    intent: IntentConfig = Field(default_factory=IntentConfig)
+    planner: PlannerConfig = Field(default_factory=PlannerConfig)
+    control: ControlConfig = Field(default_factory=ControlConfig)
+    run_dir: Path = Field(Path("var"), description="logs, sockets and pid files of the supervised stack")
+    log_level: str = "INFO"
+
+    @field_validator("log_level")
+    @classmethod
+    def _upper(cls, v: str) -> str:
+        return v.upper()
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        path = os.environ.get("HANDOVER_CONFIG")
+        if path:
+            sources.append(TomlConfigSettingsSource(settings_cls, toml_file=path))
+        return tuple(sources)
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def overrides_to_dict(pairs: Sequence[str]) -> dict[str, Any]:
+    """Turn ``["grid.n=10", "workcell=wc1"]`` into a nested dict."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise ValueError(f"override {pair!r} is not of the form section.field=value")
+        dotted, raw = pair.split("=", 1)
+        node = out
+        parts = dotted.strip().split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = _parse_value(raw)
+    return out
+
+
+def add_config_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", type=Path, help="TOML config file (also HANDOVER_CONFIG)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override one setting, e.g. --set grid.n=10 (repeatable)")
+
+
+def settings_from_args(args: argparse.Namespace) -> Settings:
+    if getattr(args, "config", None):
+        os.environ["HANDOVER_CONFIG"] = str(args.config)
+    return _deep_settings(overrides_to_dict(getattr(args, "overrides", [])))
+
+
+def _deep_settings(overrides: dict[str, Any]) -> Settings:
+    """Settings where command-line overrides win over env and file, merged field by field."""
+    base = Settings()
+    if not overrides:
+        return base
+    merged = _merge(base.model_dump(), overrides)
+    return Settings.model_validate(merged)
+
+
+def _merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    out = dict(a)
+    for k, v in b.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def load_settings(argv: Sequence[str] | None = None, description: str = "") -> Settings:
+    """Parse ``--config`` and ``--set`` from argv (default: sys.argv) and return the settings."""
+    parser = argparse.ArgumentParser(description=description)
+    add_config_arguments(parser)
+    args = parser.parse_args(argv)
+    return settings_from_args(args)

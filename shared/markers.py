@@ -1,0 +1,19 @@
+"""Colours that the simulator paints and perception looks for (one place for both).
+
+The simulated person wears flat (emissive) colour markers at the palm, elbow and shoulder and at
+three points of the face (nose and both cheeks), so camera-mode perception can find them with
+OpenCV colour thresholds. The cube and the table have their own colours for overhead detection.
+RGBA in [0, 1].
+"""
+MARKER_RGBA = {
+    "palm": (1.0, 0.0, 0.0, 1.0),
+    "elbow": (0.0, 1.0, 0.0, 1.0),
+    "shoulder": (0.0, 0.0, 1.0, 1.0),
+    "nose": (1.0, 1.0, 0.0, 1.0),
+    "cheek_left": (1.0, 0.0, 1.0, 1.0),
+    "cheek_right": (0.0, 1.0, 1.0, 1.0),
+}
+MARKER_RADIUS = 0.02  # metres
+CUBE_RGBA = (0.76, 0.60, 0.42, 1.0)  # light wood
+CUBE_SIZE = 0.0254  # 1 inch
+TABLE_RGBA = (0.25, 0.25, 0.28, 1.0)

@@ -1,0 +1,162 @@
+"""The small runtime every service process uses.
+
+A service subclasses `Service`, declares its subscriptions in `start(bus)`, optionally runs a loop in
+`run(stop)` that returns promptly once ``stop`` is set, releases its resources in `shutdown()` and
+reports itself in `status()`. `run_service` does the rest the same way for all of them:
+
+- JSON-lines logging on stderr (one object per line: time, level, service, logger, message);
+- SIGTERM / SIGINT set the stop event; the bus is closed in a ``finally`` so the process always
+  exits, within 2 s of the signal;
+- a liveliness token ``alive/<service>``, a heartbeat on ``health/<service>`` every
+  ``rates.heartbeat_s`` with the counters (received, published, dropped, ...), and a status
+  queryable ``<prefix>/cmd/status``.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from typing import Any, Sequence
+
+from shared.bus import Bus, Counters
+from shared.config import Settings, load_settings
+from shared.keys import Keys
+from shared.schemas import Heartbeat, Reply, StatusRequest
+
+
+class JsonFormatter(logging.Formatter):
+    def __init__(self, service: str) -> None:
+        super().__init__()
+        self.service = service
+
+    def format(self, record: logging.LogRecord) -> str:
+        out: dict[str, Any] = {
+            "time": round(record.created, 3),
+            "level": record.levelname,
+            "service": self.service,
+            "logger": record.name,
+            "msg": record.getMessage(),
+        }
+        if record.exc_info:
+            out["exc"] = self.formatException(record.exc_info)
+        return json.dumps(out)
+
+
+def setup_logging(service: str, level: str = "INFO") -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(JsonFormatter(service))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level)
+
+
+class Service:
+    """Base of every service: override `start`, `run`, `shutdown` and `status` as needed."""
+
+    name: str = "service"
+    placeholder: bool = False
+
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self.keys = Keys(settings.workcell)
+        self.counters = Counters()
+        self.log = logging.getLogger(f"handover.{self.name}")
+        self.bus: Bus | None = None
+        self.started_wall = time.time()
+
+    def start(self, bus: Bus) -> None:
+        """Declare subscribers, publishers and queryables."""
+
+    def run(self, stop: threading.Event) -> None:
+        """The service's main loop; must return soon after ``stop`` is set."""
+        stop.wait()
+
+    def shutdown(self) -> None:
+        """Release what the service holds (renderers, threads); the bus is closed afterwards."""
+
+    def status(self) -> dict[str, Any]:
+        """Extra fields for the status reply."""
+        return {}
+
+    def full_status(self) -> dict[str, Any]:
+        return {
+            "service": self.name,
+            "placeholder": self.placeholder,
+            "uptime_s": round(time.time() - self.started_wall, 3),
+            "counters": self.counters.snapshot(),
+            **self.status(),
+        }
+
+
+class _Heartbeat(threading.Thread):
+    def __init__(self, service: Service, bus: Bus, stop: threading.Event) -> None:
+        super().__init__(name=f"{service.name}-heartbeat", daemon=True)
+        self.service, self.bus, self.stop = service, bus, stop
+        self.publisher = bus.publisher(service.keys.heartbeat(service.name))
+
+    def run(self) -> None:
+        seq = 0
+        period = self.service.settings.rates.heartbeat_s
+        while not self.stop.is_set():
+            try:
+                self.publisher.put(Heartbeat(
+                    t=0.0, service=self.service.name, seq=seq, wall=time.time(),
+                    counters=self.service.counters.snapshot(), placeholder=self.service.placeholder))
+            except Exception as exc:  # the session is closing
+                logging.getLogger("handover.service").debug("heartbeat failed: %s", exc)
+            seq += 1
+            self.stop.wait(period)
+
+
+def run_service(service: Service, stop: threading.Event | None = None, install_signals: bool = True) -> int:
+    """Run ``service`` until SIGTERM/SIGINT (or ``stop``); returns the process exit code."""
+    stop = stop or threading.Event()
+    if install_signals:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+    log = logging.getLogger(f"handover.{service.name}")
+    bus = Bus(service.settings, service.name, service.counters)
+    heartbeat = None
+    try:
+        bus.open()
+        service.bus = bus
+        bus.declare_token(service.keys.alive(service.name))
+        bus.queryable(service.keys.status(service.name), StatusRequest,
+                      lambda req: Reply(t=req.t, ok=True, data=service.full_status()))
+        service.start(bus)
+        heartbeat = _Heartbeat(service, bus, stop)
+        heartbeat.start()
+        log.info("started%s", " (placeholder)" if service.placeholder else "")
+        service.run(stop)
+        return 0
+    except Exception:
+        log.exception("service failed")
+        return 1
+    finally:
+        stop.set()
+        try:
+            service.shutdown()
+        finally:
+            if heartbeat is not None:
+                heartbeat.join(timeout=1.0)
+            bus.close()
+            log.info("stopped")
+
+
+def main_for(service_cls: type[Service], argv: Sequence[str] | None = None) -> None:
+    """Entry point body for ``python -m services.<name>``."""
+    settings = load_settings(argv, description=f"handover {service_cls.name} service")
+    setup_logging(service_cls.name, settings.log_level)
+    sys.exit(run_service(service_cls(settings)))
+
+
+class PlaceholderService(Service):
+    """Stands in for a service whose issue is not done yet; its status says so."""
+
+    placeholder = True
+
+    def status(self) -> dict[str, Any]:
+        return {"note": f"{self.name} is a placeholder: its implementation has not landed yet"}

@@ -1,0 +1,141 @@
+"""Starting, inspecting and stopping the supervised stack (used by the `handover` CLI and tests).
+
+supervisord runs deploy/supervisord.conf; this module talks to it over its unix socket with
+supervisor's own XML-RPC transport, and to the services over the bus for health.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import xmlrpc.client
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from supervisor.xmlrpc import SupervisorTransport
+
+from shared.bus import Bus
+from shared.config import Settings
+from shared.schemas import Heartbeat
+
+ROOT = Path(__file__).resolve().parents[1]
+SUPERVISOR_CONF = ROOT / "deploy" / "supervisord.conf"
+SERVICES = ("robot_sim", "perception", "intent", "planner", "control")
+PROGRAMS = ("router", *SERVICES)
+
+
+@dataclass
+class Stack:
+    settings: Settings
+
+    @property
+    def run_dir(self) -> Path:
+        return (ROOT / self.settings.run_dir).resolve() if not self.settings.run_dir.is_absolute() \
+            else self.settings.run_dir
+
+    @property
+    def socket(self) -> Path:
+        return self.run_dir / "supervisor.sock"
+
+    @property
+    def pidfile(self) -> Path:
+        return self.run_dir / "supervisord.pid"
+
+    def env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env.update(HANDOVER_ROOT=str(ROOT), HANDOVER_PYTHON=sys.executable,
+                   HANDOVER_RUN_DIR=str(self.run_dir))
+        return env
+
+    def rpc(self) -> Any:
+        transport = SupervisorTransport(None, None, f"unix://{self.socket}")
+        return xmlrpc.client.ServerProxy("http://127.0.0.1", transport=transport).supervisor
+
+    def supervisord_pid(self) -> int | None:
+        try:
+            pid = int(self.pidfile.read_text().strip())
+            os.kill(pid, 0)
+            return pid
+        except (OSError, ValueError):
+            return None
+
+    # ---- lifecycle ----------------------------------------------------------------------------
+    def up(self, timeout: float = 60.0) -> None:
+        """Start supervisord (daemonised) and wait until every program is RUNNING."""
+        if self.supervisord_pid() is not None:
+            raise RuntimeError(f"the stack already runs (supervisord pid {self.supervisord_pid()})")
+        (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        subprocess.run([sys.executable, "-m", "supervisor.supervisord", "-c", str(SUPERVISOR_CONF)],
+                       env=self.env(), check=True, cwd=ROOT)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                states = self.program_states()
+                if states and all(s == "RUNNING" for s in states.values()):
+                    return
+            except (OSError, xmlrpc.client.Fault):
+                pass
+            time.sleep(0.2)
+        raise TimeoutError(f"programs not all RUNNING after {timeout} s: {self.program_states_safe()}")
+
+    def down(self, timeout: float = 30.0) -> None:
+        """Stop every program and supervisord itself; returns when supervisord has exited."""
+        pid = self.supervisord_pid()
+        if pid is None:
+            return
+        try:
+            self.rpc().shutdown()
+        except (OSError, xmlrpc.client.Fault, xmlrpc.client.ProtocolError):
+            os.kill(pid, 15)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                os.kill(pid, 0)
+            except OSError:
+                return
+            time.sleep(0.1)
+        raise TimeoutError(f"supervisord (pid {pid}) did not exit within {timeout} s")
+
+    # ---- inspection ---------------------------------------------------------------------------
+    def program_info(self) -> list[dict[str, Any]]:
+        return self.rpc().getAllProcessInfo()
+
+    def program_states(self) -> dict[str, str]:
+        return {p["name"]: p["statename"] for p in self.program_info()}
+
+    def program_states_safe(self) -> dict[str, str]:
+        try:
+            return self.program_states()
+        except Exception as exc:
+            return {"error": str(exc)}
+
+    def health(self, listen_s: float = 1.5) -> dict[str, dict[str, Any]]:
+        """Liveliness and the latest heartbeat of every service, read over the bus."""
+        beats: dict[str, Heartbeat] = {}
+        with Bus(self.settings, "cli") as bus:
+            bus.subscribe(bus.keys.heartbeat_all, Heartbeat, lambda hb: beats.__setitem__(hb.service, hb))
+            time.sleep(listen_s)
+            alive = bus.alive_services()
+        out = {}
+        now = time.time()
+        for name in ("router", *SERVICES):
+            hb = beats.get(name)
+            out[name] = {
+                "alive": name in alive,
+                "heartbeat_age_s": round(now - hb.wall, 3) if hb else None,
+                "placeholder": hb.placeholder if hb else None,
+                "counters": hb.counters if hb else {},
+            }
+        return out
+
+    def wait_healthy(self, timeout: float = 30.0) -> dict[str, dict[str, Any]]:
+        deadline = time.monotonic() + timeout
+        health: dict[str, dict[str, Any]] = {}
+        while time.monotonic() < deadline:
+            health = self.health()
+            if all(h["alive"] and (name == "router" or h["heartbeat_age_s"] is not None)
+                   for name, h in health.items()):
+                return health
+        raise TimeoutError(f"services not healthy after {timeout} s: {health}")
