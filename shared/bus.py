@@ -165,9 +165,9 @@ class Bus:
         return ent
 
     # ---- decoding -----------------------------------------------------------------------------
-    def decode(self, key: str, msg_type: type[M], payload: bytes) -> M | None:
+    def decode(self, key: str, msg_type: type[M], payload: bytes, counter: str = "received") -> M | None:
         """Decode or drop: returns None (logged, counted) for a malformed or invalid payload."""
-        self.counters.inc("received")
+        self.counters.inc(counter)
         try:
             return msg_type.decode(payload)
         except (CodecError, SchemaError) as exc:
@@ -234,7 +234,7 @@ class Bus:
 
         def on_query(query: zenoh.Query) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            req = self.decode(key, request_type, payload)
+            req = self.decode(key, request_type, payload, counter="requests")
             if req is None:
                 reply = Reply(t=0.0, ok=False, error=f"malformed {request_type.__name__} request")
             else:
@@ -254,7 +254,7 @@ class Bus:
         errors = []
         for r in replies:
             if r.ok is not None:
-                reply = self.decode(key, Reply, r.ok.payload.to_bytes())
+                reply = self.decode(key, Reply, r.ok.payload.to_bytes(), counter="replies")
                 if reply is not None:
                     return reply
                 errors.append("malformed reply")

@@ -13,6 +13,7 @@ dtype and shape. NumPy scalars are sent as plain msgpack numbers/bools.
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgpack
@@ -53,7 +54,8 @@ def _default(obj: Any) -> Any:
         if obj.dtype.hasobject:
             raise CodecError("object arrays cannot be encoded")
         arr = obj if obj.flags.c_contiguous else obj.copy(order="C")
-        descr = _descr_to_wire(npformat.dtype_to_descr(arr.dtype))
+        descr = arr.dtype.str if arr.dtype.fields is None and arr.dtype.subdtype is None \
+            else _descr_to_wire(npformat.dtype_to_descr(arr.dtype))
         data = msgpack.packb([descr, list(arr.shape), arr.tobytes()], use_bin_type=True)
         return msgpack.ExtType(NDARRAY_EXT, data)
     if isinstance(obj, np.generic):
@@ -61,14 +63,28 @@ def _default(obj: Any) -> Any:
     raise TypeError(f"cannot encode {type(obj).__name__}")
 
 
+_DTYPES: dict[str, np.dtype] = {}
+
+
+def _dtype(descr: Any) -> np.dtype:
+    if isinstance(descr, str):
+        dtype = _DTYPES.get(descr)
+        if dtype is None:
+            dtype = npformat.descr_to_dtype(descr)
+            if len(_DTYPES) < 256:
+                _DTYPES[descr] = dtype
+        return dtype
+    return npformat.descr_to_dtype(_descr_from_wire(descr))
+
+
 def _ext_hook(code: int, data: bytes) -> Any:
     if code != NDARRAY_EXT:
         raise CodecError(f"unknown msgpack extension code {code}")
     try:
         descr, shape, raw = msgpack.unpackb(data, raw=False, use_list=True)
-        dtype = npformat.descr_to_dtype(_descr_from_wire(descr))
+        dtype = _dtype(descr)
         shape = tuple(int(s) for s in shape)
-        count = int(np.prod(shape, dtype=np.int64)) if shape else 1
+        count = math.prod(shape)
         if dtype.itemsize * count != len(raw):
             raise CodecError(f"array payload has {len(raw)} bytes, expected {dtype.itemsize * count}")
         return np.frombuffer(raw, dtype=dtype, count=count).reshape(shape).copy()

@@ -82,7 +82,7 @@ class Keys:
 
     # ---- commands (queryables) ----
     def command(self, service: str, name: str) -> str:
-        return self._k(SERVICE_PREFIX[service], "cmd", name)
+        return self._k(SERVICE_PREFIX.get(service, service), "cmd", name)
 
     def status(self, service: str) -> str:
         return self.command(service, "status")
@@ -121,3 +121,7 @@ class Keys:
     @property
     def heartbeat_all(self) -> str:
         return f"{ROOT}/{self.workcell}/health/*"
+
+    # ---- benchmarks ----
+    def bench(self, name: str) -> str:
+        return self._k("bench", name)

@@ -33,11 +33,6 @@ def array(dtype: str, shape: tuple[int | str | None, ...], finite: bool = True) 
     return field(metadata={"dtype": np.dtype(dtype), "shape": shape, "finite": finite})
 
 
-def _check_finite(name: str, value: float) -> None:
-    if not math.isfinite(value):
-        raise SchemaError(f"{name} is not finite: {value!r}")
-
-
 @dataclass(kw_only=True)
 class Message:
     """Base of every message: ``t`` plus the subclass's fields."""
@@ -68,11 +63,11 @@ class Message:
         if obj.get("v") != cls.VERSION:
             raise SchemaError(f"{cls.__name__}: version {obj.get('v')!r}, expected {cls.VERSION}")
         kwargs = {}
-        for f in dataclasses.fields(cls):
-            if f.name in obj:
-                kwargs[f.name] = obj[f.name]
-            elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise SchemaError(f"{cls.__name__}: missing field {f.name!r}")
+        for name, required in _field_names(cls):
+            if name in obj:
+                kwargs[name] = obj[name]
+            elif required:
+                raise SchemaError(f"{cls.__name__}: missing field {name!r}")
         msg = cls(**kwargs)
         msg.validate()
         return msg
@@ -80,16 +75,10 @@ class Message:
     # ---- validation -----------------------------------------------------------------------
     def validate(self) -> None:
         """Check types, shapes, finiteness, then the subclass's own rules (`check`)."""
-        hints = _hints(type(self))
         dims: dict[str, int] = {}
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if "dtype" in f.metadata:
-                value = _coerce_array(type(self).__name__, f, value, dims)
-                object.__setattr__(self, f.name, value)
-            else:
-                value = _coerce_scalar(f"{type(self).__name__}.{f.name}", hints[f.name], value)
-                object.__setattr__(self, f.name, value)
+        for name, coerce_array, coerce in _plan(type(self)):
+            value = getattr(self, name)
+            object.__setattr__(self, name, coerce_array(value, dims) if coerce_array else coerce(value))
         if self.t < 0:
             raise SchemaError(f"{type(self).__name__}.t is negative: {self.t}")
         self.check()
@@ -98,90 +87,147 @@ class Message:
         """Subclass hook for range and consistency rules."""
 
 
-_HINTS: dict[type, dict[str, Any]] = {}
+_PLANS: dict[type, list[tuple[str, Any, Any]]] = {}
+_NAMES: dict[type, list[tuple[str, bool]]] = {}
 
 
-def _hints(cls: type) -> dict[str, Any]:
-    if cls not in _HINTS:
-        _HINTS[cls] = typing.get_type_hints(cls)
-    return _HINTS[cls]
+def _field_names(cls: type) -> list[tuple[str, bool]]:
+    """Per class, once: (field name, required)."""
+    names = _NAMES.get(cls)
+    if names is None:
+        names = [(f.name, f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
+                 for f in dataclasses.fields(cls)]
+        _NAMES[cls] = names
+    return names
 
 
-def _coerce_array(owner: str, f: dataclasses.Field, value: Any, dims: dict[str, int]) -> np.ndarray:
-    name = f"{owner}.{f.name}"
-    dtype: np.dtype = f.metadata["dtype"]
-    try:
-        arr = np.asarray(value)
-    except Exception as exc:
-        raise SchemaError(f"{name}: not an array ({exc})") from exc
-    if arr.dtype != dtype:
-        if arr.dtype.kind not in "biuf" or (dtype.kind == "b" and arr.dtype.kind != "b"):
-            raise SchemaError(f"{name}: dtype {arr.dtype} cannot become {dtype}")
-        arr = arr.astype(dtype)
-    shape = f.metadata["shape"]
-    if arr.ndim != len(shape):
-        raise SchemaError(f"{name}: shape {arr.shape}, expected {len(shape)} dimensions")
-    for size, want in zip(arr.shape, shape):
-        if isinstance(want, int) and size != want:
-            raise SchemaError(f"{name}: shape {arr.shape}, expected {shape}")
-        if isinstance(want, str):
-            if dims.setdefault(want, size) != size:
+def _plan(cls: type) -> list[tuple[str, Any, Any]]:
+    """Per class, once: (field name, array coercer or None, scalar coercer or None)."""
+    plan = _PLANS.get(cls)
+    if plan is None:
+        hints = typing.get_type_hints(cls)
+        plan = []
+        for f in dataclasses.fields(cls):
+            if "dtype" in f.metadata:
+                plan.append((f.name, _array_coercer(f"{cls.__name__}.{f.name}", f.metadata), None))
+            else:
+                plan.append((f.name, None, _scalar_coercer(f"{cls.__name__}.{f.name}", hints[f.name])))
+        _PLANS[cls] = plan
+    return plan
+
+
+def _array_coercer(name: str, meta: Any) -> Any:
+    dtype: np.dtype = meta["dtype"]
+    shape = meta["shape"]
+    check_finite = meta["finite"] and dtype.kind == "f"
+
+    def coerce(value: Any, dims: dict[str, int]) -> np.ndarray:
+        if type(value) is not np.ndarray:
+            try:
+                value = np.asarray(value)
+            except Exception as exc:
+                raise SchemaError(f"{name}: not an array ({exc})") from exc
+        if value.dtype != dtype:
+            if value.dtype.kind not in "biuf" or (dtype.kind == "b" and value.dtype.kind != "b"):
+                raise SchemaError(f"{name}: dtype {value.dtype} cannot become {dtype}")
+            value = value.astype(dtype)
+        if value.ndim != len(shape):
+            raise SchemaError(f"{name}: shape {value.shape}, expected {len(shape)} dimensions")
+        for size, want in zip(value.shape, shape):
+            if want.__class__ is int and size != want:
+                raise SchemaError(f"{name}: shape {value.shape}, expected {shape}")
+            if want.__class__ is str and dims.setdefault(want, size) != size:
                 raise SchemaError(f"{name}: dimension {want}={size} disagrees with {dims[want]}")
-    if f.metadata["finite"] and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
-        raise SchemaError(f"{name}: contains non-finite values")
-    return arr
+        if check_finite and not np.isfinite(value).all():
+            raise SchemaError(f"{name}: contains non-finite values")
+        return value
+
+    return coerce
 
 
-def _coerce_scalar(name: str, hint: Any, value: Any) -> Any:
+def _scalar_coercer(name: str, hint: Any) -> Any:
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(hint)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _coerce_scalar(name, arg, value)
-            except SchemaError as exc:
-                errors.append(str(exc))
-        raise SchemaError("; ".join(errors))
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        optional = len(args) < len(typing.get_args(hint))
+        options = [_scalar_coercer(name, a) for a in args]
+
+        def union(value: Any) -> Any:
+            if value is None and optional:
+                return None
+            errors = []
+            for option in options:
+                try:
+                    return option(value)
+                except SchemaError as exc:
+                    errors.append(str(exc))
+            raise SchemaError("; ".join(errors) or f"{name}: must be None")
+
+        return union
     if origin is Literal:
-        if value not in typing.get_args(hint):
-            raise SchemaError(f"{name}: {value!r} is not one of {typing.get_args(hint)}")
-        return value
+        choices = typing.get_args(hint)
+
+        def literal(value: Any) -> Any:
+            if value not in choices:
+                raise SchemaError(f"{name}: {value!r} is not one of {choices}")
+            return value
+
+        return literal
     if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-            raise SchemaError(f"{name}: expected a number, got {type(value).__name__}")
-        value = float(value)
-        _check_finite(name, value)
-        return value
+        def number(value: Any) -> float:
+            if value.__class__ is not float:
+                if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                    raise SchemaError(f"{name}: expected a number, got {type(value).__name__}")
+                value = float(value)
+            if not math.isfinite(value):
+                raise SchemaError(f"{name} is not finite: {value!r}")
+            return value
+
+        return number
     if hint is int:
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-            raise SchemaError(f"{name}: expected an integer, got {type(value).__name__}")
-        return int(value)
+        def integer(value: Any) -> int:
+            if value.__class__ is not int:
+                if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                    raise SchemaError(f"{name}: expected an integer, got {type(value).__name__}")
+                value = int(value)
+            return value
+
+        return integer
     if hint is bool:
-        if not isinstance(value, (bool, np.bool_)):
-            raise SchemaError(f"{name}: expected a bool, got {type(value).__name__}")
-        return bool(value)
+        def boolean(value: Any) -> bool:
+            if not isinstance(value, (bool, np.bool_)):
+                raise SchemaError(f"{name}: expected a bool, got {type(value).__name__}")
+            return bool(value)
+
+        return boolean
     if hint is str:
-        if not isinstance(value, str):
-            raise SchemaError(f"{name}: expected a string, got {type(value).__name__}")
-        return value
+        def string(value: Any) -> str:
+            if not isinstance(value, str):
+                raise SchemaError(f"{name}: expected a string, got {type(value).__name__}")
+            return value
+
+        return string
     if origin is list or hint is list:
-        if isinstance(value, tuple):
-            value = list(value)
-        if not isinstance(value, list):
-            raise SchemaError(f"{name}: expected a list, got {type(value).__name__}")
-        (item,) = typing.get_args(hint) or (Any,)
-        return [_coerce_scalar(f"{name}[{k}]", item, v) for k, v in enumerate(value)]
+        (item_hint,) = typing.get_args(hint) or (Any,)
+        item = _scalar_coercer(f"{name}[]", item_hint)
+
+        def listing(value: Any) -> list:
+            if isinstance(value, tuple):
+                value = list(value)
+            if not isinstance(value, list):
+                raise SchemaError(f"{name}: expected a list, got {type(value).__name__}")
+            return [item(v) for v in value]
+
+        return listing
     if origin is dict or hint is dict:
-        if not isinstance(value, dict):
-            raise SchemaError(f"{name}: expected a map, got {type(value).__name__}")
-        return value
+        def mapping(value: Any) -> dict:
+            if not isinstance(value, dict):
+                raise SchemaError(f"{name}: expected a map, got {type(value).__name__}")
+            return value
+
+        return mapping
     if hint is Any:
-        return value
+        return lambda value: value
     raise TypeError(f"{name}: unsupported annotation {hint!r}")
 
 

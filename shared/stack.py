@@ -5,6 +5,7 @@ supervisor's own XML-RPC transport, and to the services over the bus for health.
 """
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -44,7 +45,12 @@ class Stack:
         return self.run_dir / "supervisord.pid"
 
     def env(self) -> dict[str, str]:
+        """The environment of supervisord and so of every service: the complete effective settings
+        (one JSON variable per section, so --set overrides reach the services too) plus the paths
+        deploy/supervisord.conf expands."""
         env = dict(os.environ)
+        for name, value in self.settings.model_dump(mode="json").items():
+            env[f"HANDOVER_{name.upper()}"] = value if isinstance(value, str) else json.dumps(value)
         env.update(HANDOVER_ROOT=str(ROOT), HANDOVER_PYTHON=sys.executable,
                    HANDOVER_RUN_DIR=str(self.run_dir))
         return env

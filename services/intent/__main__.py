@@ -1,10 +1,6 @@
-"""Entry point: `python -m services.intent` (a placeholder until the intent issue lands)."""
-from shared.service import PlaceholderService, main_for
-
-
-class IntentPlaceholder(PlaceholderService):
-    name = "intent"
-
+"""Entry point: `python -m services.intent` (features in, placement heatmaps out)."""
+from services.intent.service import IntentService
+from shared.service import main_for
 
 if __name__ == "__main__":
-    main_for(IntentPlaceholder)
+    main_for(IntentService)

@@ -1,0 +1,141 @@
+"""Bus benchmark: round-trip latency between two processes, the bus helper beside raw zenoh-python.
+
+A second process echoes every ping. Raw: bytes in, the same bytes out, no decoding. Raw+msgpack:
+plain msgpack unpack/pack on both sides (what a user without the helper would write). Helper: a
+`Features` message decoded and validated by `Bus.subscribe`, re-encoded by `Publisher.put`, and decoded
+again on return. Both run in the same session pair, interleaved in rounds, so their ratio is fair on a
+noisy machine. Also: decoded messages per second in one process.
+
+    python -m bench.bus [--rounds 2000]
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import numpy as np
+import zenoh
+
+from bench.common import free_port, percentiles, print_table, write_results
+from shared.bus import Bus
+from shared.config import Settings
+from shared.schemas import Features
+
+SIZES = {"200 B": 25, "100 KB": 25_000}  # float32 entries of Features.f -> encoded size
+
+
+def features(k: int) -> Features:
+    return Features(t=1.0, f=np.ones(k, dtype=np.float32), valid=np.ones(k, dtype=bool))
+
+
+def echo(port: int) -> None:
+    settings = Settings(zenoh={"mode": "peer", "listen": ["tcp/127.0.0.1:0"], "connect": [f"tcp/127.0.0.1:{port}"]})
+    with Bus(settings, "echo") as bus:
+        raw_pub = bus.session.declare_publisher(bus.keys.bench("raw_pong"),
+                                                congestion_control=zenoh.CongestionControl.BLOCK)
+        bus.session.declare_subscriber(bus.keys.bench("raw_ping"),
+                                       lambda s: raw_pub.put(s.payload.to_bytes()))
+        mp_pub = bus.session.declare_publisher(bus.keys.bench("msgpack_pong"),
+                                               congestion_control=zenoh.CongestionControl.BLOCK)
+        bus.session.declare_subscriber(bus.keys.bench("msgpack_ping"),
+                                       lambda s: mp_pub.put(msgpack.packb(msgpack.unpackb(s.payload.to_bytes()))))
+        pub = bus.publisher(bus.keys.bench("bus_pong"))
+        bus.subscribe(bus.keys.bench("bus_ping"), Features, pub.put)
+        print("ready", flush=True)
+        sys.stdin.readline()  # until the parent closes stdin
+        raw_pub.undeclare()
+        mp_pub.undeclare()
+
+
+def measure(rounds: int) -> dict:
+    port = free_port()
+    settings = Settings(zenoh={"mode": "peer", "listen": [f"tcp/127.0.0.1:{port}"], "connect": []})
+    with Bus(settings, "bench") as bus:
+        child = subprocess.Popen([sys.executable, "-m", "bench.bus", "--echo", str(port)],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        try:
+            assert child.stdout.readline().strip() == "ready"
+            got = threading.Event()
+            raw_pub = bus.session.declare_publisher(bus.keys.bench("raw_ping"),
+                                                    congestion_control=zenoh.CongestionControl.BLOCK)
+            bus.session.declare_subscriber(bus.keys.bench("raw_pong"), lambda s: (s.payload.to_bytes(), got.set()))
+            mp_pub = bus.session.declare_publisher(bus.keys.bench("msgpack_ping"),
+                                                   congestion_control=zenoh.CongestionControl.BLOCK)
+            bus.session.declare_subscriber(bus.keys.bench("msgpack_pong"),
+                                           lambda s: (msgpack.unpackb(s.payload.to_bytes()), got.set()))
+            bus_pub = bus.publisher(bus.keys.bench("bus_ping"))
+            bus.subscribe(bus.keys.bench("bus_pong"), Features, lambda m: got.set())
+            time.sleep(0.5)
+
+            def rtt(send) -> float:
+                got.clear()
+                t0 = time.perf_counter()
+                send()
+                if not got.wait(2.0):
+                    raise TimeoutError("no echo")
+                return time.perf_counter() - t0
+
+            results = {}
+            for label, k in SIZES.items():
+                msg = features(k)
+                payload = msg.encode()
+                raw, plain, helper = [], [], []
+                for r in range(rounds + 100):
+                    a = rtt(lambda: raw_pub.put(payload))
+                    b = rtt(lambda: mp_pub.put(msgpack.packb(msgpack.unpackb(payload))))
+                    c = rtt(lambda: bus_pub.put(msg))
+                    if r >= 100:  # warm-up
+                        raw.append(a)
+                        plain.append(b)
+                        helper.append(c)
+                results[label] = {"bytes": len(payload), "raw_ms": percentiles(raw, 1e3),
+                                  "raw_msgpack_ms": percentiles(plain, 1e3), "helper_ms": percentiles(helper, 1e3)}
+            raw_pub.undeclare()
+            mp_pub.undeclare()
+        finally:
+            child.stdin.close()
+            child.wait(timeout=10)
+    return results
+
+
+def decode_rate(seconds: float = 1.0) -> float:
+    payload = features(25).encode()
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(1000):
+            Features.decode(payload)
+        n += 1000
+    return n / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=2000)
+    parser.add_argument("--echo", type=int, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.echo:
+        echo(args.echo)
+        return
+    results = measure(args.rounds)
+    rows = []
+    for label, r in results.items():
+        r["helper_over_raw_p50"] = r["helper_ms"]["p50"] / r["raw_ms"]["p50"]
+        r["helper_over_raw_msgpack_p50"] = r["helper_ms"]["p50"] / r["raw_msgpack_ms"]["p50"]
+        rows.append([label, r["bytes"], *(f"{r[k]['p50']:.3f} / {r[k]['p99']:.3f}"
+                                          for k in ("raw_ms", "raw_msgpack_ms", "helper_ms")),
+                     f"{(r['helper_over_raw_p50'] - 1) * 100:+.0f}%",
+                     f"{(r['helper_over_raw_msgpack_p50'] - 1) * 100:+.0f}%"])
+    print_table(["message", "bytes", "raw bytes p50/p99 ms", "raw+msgpack p50/p99 ms", "helper p50/p99 ms",
+                 "helper vs raw", "helper vs raw+msgpack"], rows)
+    rate = decode_rate()
+    print(f"decoded Features messages per second (one process): {rate:,.0f}")
+    write_results("bus", {"rounds": args.rounds, "round_trip": results, "decoded_per_s": rate,
+                          "floor": "helper adds at most 30% to raw p50"})
+
+
+if __name__ == "__main__":
+    main()

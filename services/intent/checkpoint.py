@@ -1,0 +1,88 @@
+"""Intent checkpoints: the model's weights with everything needed to use them.
+
+A checkpoint is a ``torch.save`` of a plain dict (loadable with ``weights_only=True``):
+``arch``, ``model_kwargs``, ``state_dict``, ``normalizer`` (mean/std/columns/feature_size),
+``grid`` (n, m, cell, ...), ``layout`` (the perception feature layout version it was trained on),
+``label`` (s_x, s_y), ``train`` (the training configuration), ``dataset`` (what it was trained on)
+and ``metrics`` (validation/test figures written by training).
+
+`find_checkpoint` resolves the checkpoint a service should use: ``intent.checkpoint`` when set, else
+the shipped ``checkpoints/default.pt`` when its grid matches, else ``checkpoints/grid_<n>x<m>.pt``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from services.intent.model import FeatureNormalizer, build_model
+
+CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "default.pt"
+
+
+@dataclass
+class Checkpoint:
+    arch: str
+    model_kwargs: dict[str, Any]
+    state_dict: dict[str, torch.Tensor]
+    normalizer: FeatureNormalizer
+    grid: dict[str, Any]
+    layout: int = 1
+    label: dict[str, float] = field(default_factory=lambda: {"s_x": 1.0, "s_y": 1.0})
+    train: dict[str, Any] = field(default_factory=dict)
+    dataset: dict[str, Any] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return int(self.grid["n"]), int(self.grid["m"])
+
+    def build(self) -> nn.Module:
+        model = build_model(self.arch, **self.model_kwargs)
+        model.load_state_dict(self.state_dict)
+        model.eval()
+        return model
+
+    def save(self, path: str | Path) -> None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save({
+            "format": 1, "arch": self.arch, "model_kwargs": self.model_kwargs,
+            "state_dict": {k: v.detach().cpu().clone() for k, v in self.state_dict.items()},
+            "normalizer": self.normalizer.to_dict(), "grid": self.grid, "layout": int(self.layout),
+            "label": self.label, "train": self.train, "dataset": self.dataset, "metrics": self.metrics,
+        }, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Checkpoint":
+        d = torch.load(Path(path), map_location="cpu", weights_only=True)
+        if not isinstance(d, dict) or d.get("format") != 1:
+            raise ValueError(f"{path}: not an intent checkpoint")
+        return cls(arch=d["arch"], model_kwargs=dict(d["model_kwargs"]), state_dict=d["state_dict"],
+                   normalizer=FeatureNormalizer.from_dict(d["normalizer"]), grid=dict(d["grid"]),
+                   layout=int(d.get("layout", 1)), label=dict(d.get("label", {})), train=dict(d.get("train", {})),
+                   dataset=dict(d.get("dataset", {})), metrics=dict(d.get("metrics", {})))
+
+
+def find_checkpoint(path: Path | None, n: int, m: int) -> Path:
+    """The checkpoint file for an n x m grid (see the module docstring); FileNotFoundError if none."""
+    if path is not None:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"intent checkpoint {path} does not exist")
+        return Path(path)
+    candidates = [DEFAULT_CHECKPOINT, CHECKPOINT_DIR / f"grid_{n}x{m}.pt"]
+    for c in candidates:
+        if c.is_file():
+            try:
+                shape = Checkpoint.load(c).shape
+            except Exception:
+                continue
+            if shape == (n, m):
+                return c
+    raise FileNotFoundError(
+        f"no shipped intent checkpoint for a {n}x{m} grid; train one with `python -m services.intent.train "
+        f"--set grid.n={n} --set grid.m={m} --out FILE` and set intent.checkpoint=FILE")

@@ -1,0 +1,204 @@
+"""Evaluation of intent models on test participants, and the ablation table.
+
+Metrics, per trajectory at 25/50/75/100% of its frames (the frame index ceil(q T) - 1) and at the
+release frame: the euclidean distance in cells between the argmax cell and the true cell, top-1
+accuracy (argmax == true cell) and the rate within the planner's tolerance (|di| <= tol_x cells and
+|dj| <= tol_y cells). Reported for the raw map p and the weighted map p_bar.
+
+Command::
+
+    python -m services.intent.evaluate --checkpoint services/intent/checkpoints/default.pt \\
+        --data var/intent/large.npz --ablations --doc docs/intent-evaluation.md
+
+``--ablations`` trains, with the checkpoint's own training configuration and data split, the
+gesture-only, gaze-only and causal-transformer variants and evaluates them on the same test
+participants.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from services.intent.checkpoint import Checkpoint
+from services.intent.data import PlacementSet
+from services.intent.model import FeatureNormalizer
+
+POINTS = (0.25, 0.5, 0.75, 1.0)
+POINT_NAMES = ("25%", "50%", "75%", "100%", "release")
+
+
+def predict_maps(model: torch.nn.Module, norm: FeatureNormalizer, ds: PlacementSet,
+                 batch: int = 64) -> list[np.ndarray]:
+    """Whole-sequence inference: one float32[T, n, m] array of raw maps per trajectory."""
+    model.eval()
+    out: list[np.ndarray] = []
+    lengths = ds.lengths
+    for start in range(0, len(ds), batch):
+        idx = range(start, min(len(ds), start + batch))
+        L = int(max(lengths[p] for p in idx))
+        x = np.zeros((len(idx), L, norm.input_size), np.float32)
+        for r, p in enumerate(idx):
+            sl = ds.frames(p)
+            x[r, : lengths[p]] = norm.transform(ds.f[sl], ds.valid[sl])
+        with torch.inference_mode():
+            maps, _ = model(torch.from_numpy(x))
+        out.extend(maps[r, : lengths[p]].numpy() for r, p in enumerate(idx))
+    return out
+
+
+def weighted_maps(maps: np.ndarray, history: int, decay: float) -> np.ndarray:
+    """p_bar for every frame of one trajectory (the history starts empty at frame 0)."""
+    T = len(maps)
+    w = (1.0 - decay) ** np.arange(history)
+    out = np.zeros_like(maps, dtype=np.float64)
+    for i in range(history):
+        out[i:] += w[i] * maps[: T - i]
+    return (out / history).astype(np.float32)
+
+
+def point_indices(T: int, release: int) -> list[int]:
+    idx = [max(0, math.ceil(q * T) - 1) for q in POINTS]
+    return idx + [int(min(max(release, 0), T - 1))]
+
+
+def argmax_cells(maps: np.ndarray) -> np.ndarray:
+    """int[T, 2] argmax cell of each map."""
+    T, n, m = maps.shape
+    flat = maps.reshape(T, -1).argmax(1)
+    return np.stack([flat // m, flat % m], 1)
+
+
+def score(maps: list[np.ndarray], ds: PlacementSet, tol_x: int = 1, tol_y: int = 2) -> dict[str, Any]:
+    """Metrics at each evaluation point over the trajectories of ``ds``."""
+    errs = np.zeros((len(ds), len(POINT_NAMES)))
+    top1 = np.zeros_like(errs, dtype=bool)
+    tol = np.zeros_like(errs, dtype=bool)
+    for p, mp in enumerate(maps):
+        cells = argmax_cells(mp)[point_indices(len(mp), int(ds.release[p]))]
+        d = np.abs(cells - ds.cell[p][None])
+        errs[p] = np.hypot(d[:, 0], d[:, 1])
+        top1[p] = (d == 0).all(1)
+        tol[p] = (d[:, 0] <= tol_x) & (d[:, 1] <= tol_y)
+    out: dict[str, Any] = {"n_trajectories": len(ds), "n_participants": int(len(np.unique(ds.participant)))}
+    for k, name in enumerate(POINT_NAMES):
+        out[name] = {"mean_err_cells": float(errs[:, k].mean()) if len(ds) else float("nan"),
+                     "median_err_cells": float(np.median(errs[:, k])) if len(ds) else float("nan"),
+                     "top1": float(top1[:, k].mean()) if len(ds) else float("nan"),
+                     "within_tol": float(tol[:, k].mean()) if len(ds) else float("nan")}
+    return out
+
+
+def evaluate_model(model: torch.nn.Module, norm: FeatureNormalizer, ds: PlacementSet, history: int = 10,
+                   decay: float = 0.1, tol_x: int = 1, tol_y: int = 2) -> dict[str, Any]:
+    """{"p": metrics of the raw maps, "p_bar": metrics of the weighted maps}."""
+    maps = predict_maps(model, norm, ds)
+    return {"p": score(maps, ds, tol_x, tol_y),
+            "p_bar": score([weighted_maps(mp, history, decay) for mp in maps], ds, tol_x, tol_y)}
+
+
+# =============================================================================================
+# report
+# =============================================================================================
+def markdown_tables(rows: list[tuple[str, dict[str, Any]]]) -> str:
+    """Three markdown tables (mean euclidean error, top-1, within tolerance), one row per variant."""
+    head = "| model | " + " | ".join(POINT_NAMES) + " |\n|---|" + "---:|" * len(POINT_NAMES) + "\n"
+    parts = []
+    for title, key, fmt in (("Mean euclidean error of the argmax cell (cells; lower is better)", "mean_err_cells", "{:.2f}"),
+                            ("Top-1 cell accuracy", "top1", "{:.0%}"),
+                            ("Within the planner's tolerance (|dx| <= 1 cell, |dy| <= 2 cells)", "within_tol", "{:.0%}")):
+        body = "".join("| " + name + " | " + " | ".join(fmt.format(m[pt][key]) for pt in POINT_NAMES) + " |\n"
+                       for name, m in rows)
+        parts.append(f"**{title}**\n\n{head}{body}")
+    return "\n".join(parts)
+
+
+def _load_data(args: argparse.Namespace, ckpt: Checkpoint) -> PlacementSet:
+    if args.data:
+        return PlacementSet.load(args.data)
+    from services.intent.dataset import load_or_generate
+    return load_or_generate(ckpt.dataset.get("name", "large"), cache_dir=Path(args.cache))
+
+
+def main(argv: list[str] | None = None) -> int:
+    from services.intent import train as train_mod
+
+    ap = argparse.ArgumentParser(description="evaluate an intent checkpoint on test participants")
+    ap.add_argument("--checkpoint", type=Path, default=None, help="default: the shipped default.pt")
+    ap.add_argument("--data", type=Path, default=None, help="dataset .npz (default: the checkpoint's dataset)")
+    ap.add_argument("--cache", default="var/intent", help="where generated datasets are cached")
+    ap.add_argument("--split", choices=("test", "val", "train"), default="test")
+    ap.add_argument("--ablations", action="store_true", help="also train and evaluate the ablations")
+    ap.add_argument("--doc", type=Path, default=None, help="write the markdown report here")
+    ap.add_argument("--json", type=Path, default=None, help="write the metrics as JSON here")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    from services.intent.checkpoint import DEFAULT_CHECKPOINT
+    ckpt = Checkpoint.load(args.checkpoint or DEFAULT_CHECKPOINT)
+    ds = _load_data(args, ckpt)
+    split_seed = int(ckpt.train.get("split_seed", 0))
+    parts = dict(zip(("train", "val", "test"), ds.split_by_participant(split_seed)))
+    test = ds.subset(parts[args.split])
+    h, eps = int(ckpt.train.get("history", 10)), float(ckpt.train.get("decay", 0.1))
+    res = evaluate_model(ckpt.build(), ckpt.normalizer, test, h, eps)
+    rows = [(f"GRU, all features ({ckpt.arch}, shipped)", res["p"]), ("same, weighted p_bar", res["p_bar"])]
+    results: dict[str, Any] = {"checkpoint": str(args.checkpoint or DEFAULT_CHECKPOINT), "split": args.split,
+                               "main": res}
+    if args.ablations:
+        base = train_mod.TrainConfig(**{k: v for k, v in ckpt.train.items() if k in train_mod.TrainConfig.__dataclass_fields__})
+        for name, label, over in (("gesture", "GRU, gesture-only features", {"features": "gesture"}),
+                                  ("gaze", "GRU, gaze-only features", {"features": "gaze"}),
+                                  ("transformer", "causal transformer, all features", {"arch": "transformer"})):
+            cfg = train_mod.TrainConfig(**{**base.__dict__, **over})
+            t0 = time.perf_counter()
+            ab, _ = train_mod.train_on(ds, cfg, progress=not args.no_progress)
+            r = evaluate_model(ab.build(), ab.normalizer, test, h, eps)
+            r["train_s"] = time.perf_counter() - t0
+            results[name] = r
+            rows.append((label, r["p"]))
+    table = markdown_tables(rows)
+    print(table)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=1))
+    if args.doc:
+        write_doc(args.doc, ckpt, ds, test, table, results)
+    return 0
+
+
+def write_doc(path: Path, ckpt: Checkpoint, ds: PlacementSet, test: PlacementSet, table: str,
+              results: dict[str, Any]) -> None:
+    tr = ckpt.train
+    lines = [
+        "# Intent model: evaluation on test participants",
+        "",
+        "Written by `python -m services.intent.evaluate` (services/intent/README.md gives the exact "
+        "commands); do not edit by hand.",
+        "",
+        f"- checkpoint: `{results['checkpoint']}` ({ckpt.arch}, hidden {ckpt.model_kwargs.get('hidden')}, "
+        f"grid {ckpt.shape[0]}x{ckpt.shape[1]}, label s_x={ckpt.label.get('s_x')}, s_y={ckpt.label.get('s_y')})",
+        f"- dataset: `{ckpt.dataset.get('name', '?')}` ({len(ds)} trajectories, "
+        f"{len(np.unique(ds.participant))} simulated participants, seed {ds.meta.get('seed', '?')}); "
+        f"split by participant with seed {tr.get('split_seed', 0)}",
+        f"- test split: {len(test)} trajectories of {len(np.unique(test.participant))} participants never seen in training",
+        f"- points: 25/50/75/100% of each recorded trajectory (frame ceil(qT)-1) and the release frame; "
+        f"weighted p_bar with h={tr.get('history', 10)}, eps={tr.get('decay', 0.1)}",
+        "",
+        table,
+        "",
+    ]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,85 @@
+"""The intent core: feature frames in, heatmaps out, one per frame (no zenoh).
+
+`IntentPredictor.step(features)` normalises the frame with the checkpoint's statistics, advances the
+model by one frame keeping its hidden state, pushes the raw map into the weighted history and returns
+a `Heatmap` stamped with the input's ``t``. The hidden state and the history are reset when a new
+placement starts (``Features.placement_id`` changes), after a gap longer than
+``intent.gap_reset_s`` in sim time, and when sim time goes backwards (a simulator reset).
+A frame that cannot be used (wrong feature size or layout) is skipped and counted, never a crash.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from services.intent.checkpoint import Checkpoint, find_checkpoint
+from services.intent.labels import WeightedPrediction
+from shared.config import Settings
+from shared.schemas import Features, Heatmap
+
+log = logging.getLogger("handover.intent.predictor")
+
+
+class IntentPredictor:
+    def __init__(self, settings: Settings, checkpoint: Checkpoint | str | Path | None = None) -> None:
+        grid = settings.grid
+        if checkpoint is None:
+            checkpoint = find_checkpoint(settings.intent.checkpoint, grid.n, grid.m)
+        if not isinstance(checkpoint, Checkpoint):
+            self.checkpoint_path: str | None = str(checkpoint)
+            checkpoint = Checkpoint.load(checkpoint)
+        else:
+            self.checkpoint_path = None
+        if checkpoint.shape != (grid.n, grid.m):
+            raise ValueError(f"intent checkpoint is for a {checkpoint.shape[0]}x{checkpoint.shape[1]} grid, "
+                             f"the configured grid is {grid.n}x{grid.m}")
+        self.ckpt = checkpoint
+        self.model = checkpoint.build()
+        self.norm = checkpoint.normalizer
+        self.gap_reset_s = settings.intent.gap_reset_s
+        self.history = WeightedPrediction(settings.intent.history, settings.intent.decay)
+        self.state: torch.Tensor | None = None
+        self.placement_id: int | None = None
+        self.last_t: float | None = None
+        self.frames = 0  # frames since the last reset
+        self.resets = 0
+        self.skipped = 0
+        self._warned: set[str] = set()
+
+    def reset(self) -> None:
+        self.state = None
+        self.history.reset()
+        self.frames = 0
+        self.resets += 1
+
+    def _skip(self, why: str) -> None:
+        self.skipped += 1
+        if why not in self._warned:
+            self._warned.add(why)
+            log.warning("skipping feature frames: %s", why)
+
+    def step(self, msg: Features) -> Heatmap | None:
+        """The heatmap answering one feature frame, or None when the frame cannot be used."""
+        if msg.f.shape[0] != self.norm.feature_size:
+            self._skip(f"feature vector has {msg.f.shape[0]} entries, the model expects {self.norm.feature_size}")
+            return None
+        if msg.layout != self.ckpt.layout:
+            self._skip(f"feature layout {msg.layout}, the model was trained on layout {self.ckpt.layout}")
+            return None
+        new_placement = msg.placement_id != self.placement_id
+        gap = self.last_t is not None and (msg.t - self.last_t > self.gap_reset_s or msg.t < self.last_t)
+        if new_placement or gap or self.last_t is None:
+            self.reset()
+        self.placement_id = msg.placement_id
+        self.last_t = msg.t
+        x = torch.from_numpy(self.norm.transform(msg.f, msg.valid))[None]
+        with torch.inference_mode():
+            p, self.state = self.model.step(x, self.state)
+        p = p[0].numpy().astype(np.float32)
+        p_bar, p_hat, cell = self.history.push(p)
+        self.frames += 1
+        return Heatmap(t=msg.t, p=p, p_bar=p_bar.astype(np.float32), p_hat=float(np.clip(p_hat, 0.0, 1.0)),
+                       cell=[cell[0], cell[1]], placement_id=msg.placement_id)

@@ -1,0 +1,68 @@
+"""The intent service: a thin Zenoh wrapper around `IntentPredictor`.
+
+Reads ``perception/features`` (Features), writes ``intent/heatmap`` (Heatmap: p, p_bar, p_hat, cell),
+one heatmap per feature frame, stamped with the frame's ``t``. The Zenoh callback only enqueues;
+the service loop runs the model, so a slow frame never blocks Zenoh's threads.
+"""
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from typing import Any
+
+import torch
+
+from services.intent.predictor import IntentPredictor
+from shared.bus import Bus
+from shared.schemas import Features
+from shared.service import Service
+
+
+class IntentService(Service):
+    name = "intent"
+
+    def __init__(self, settings, predictor: IntentPredictor | None = None) -> None:
+        super().__init__(settings)
+        self.predictor = predictor
+        self.queue: queue.Queue[Features] | None = None
+        self.last_latency_ms = 0.0
+
+    def start(self, bus: Bus) -> None:
+        torch.set_num_threads(1)  # batch-1 inference gains nothing from more threads; leave the cores
+        if self.predictor is None:  # a missing or mismatched checkpoint fails the start, logged
+            self.predictor = IntentPredictor(self.settings)
+        self.pub = bus.publisher(self.keys.heatmap)
+        self.queue = bus.subscribe_queue(self.keys.features, Features, maxsize=256)
+
+    def run(self, stop: threading.Event) -> None:
+        assert self.queue is not None
+        while not stop.is_set():
+            try:
+                msg = self.queue.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.handle(msg)
+
+    def handle(self, msg: Features) -> None:
+        t0 = time.perf_counter()
+        try:
+            heatmap = self.predictor.step(msg)  # type: ignore[union-attr]
+        except Exception:
+            self.counters.inc("errors")
+            self.log.exception("inference failed on the frame at t=%.3f", msg.t)
+            return
+        if heatmap is None:
+            self.counters.inc("skipped")
+            return
+        self.pub.put(heatmap)
+        self.counters.inc("heatmaps")
+        self.last_latency_ms = 1e3 * (time.perf_counter() - t0)
+
+    def status(self) -> dict[str, Any]:
+        p = self.predictor
+        if p is None:
+            return {"checkpoint": None}
+        return {"checkpoint": p.checkpoint_path, "arch": p.ckpt.arch, "grid": list(p.ckpt.shape),
+                "placement_id": p.placement_id, "frames_in_placement": p.frames, "resets": p.resets,
+                "skipped": p.skipped, "last_latency_ms": round(self.last_latency_ms, 3)}

@@ -1,0 +1,243 @@
+"""Cube detection from the overhead RGB-D camera with OpenCV, debounced into detected/cleared events.
+
+Per frame (`find_resting_cubes`): pixels of the cube's hue and saturation (`CUBE_RGBA`, HSV, so
+shading does not matter) form blobs; each blob's pixels are deprojected to the world with the
+planar depth, K and `world_from_camera`. A blob is a *resting* cube when its pixels at the height of
+a resting cube's top (table_z + CUBE_SIZE) cover at least `area_min_frac` of a face (each pixel's
+footprint on the horizontal plane is computed exactly) and no more than 1.6 faces, and no foreign
+object (a hand, the palm marker, fingers) is within `hand_clear_m` of it below
+`hand_clear_height_m`. Its position is the centroid of the top-face points, at the cube's centre
+height. A cube in a hand is either above the table, partly covered, or next to the hand, so it
+fails one of these tests.
+
+`ObjectDetector.step(frame)` debounces: `detected` after `debounce_frames` consecutive frames with
+a resting cube within `stable_tol_m` of the first; once detected, `cleared` only after
+`clear_frames` frames in which the spot is visibly empty (the table is seen there): an occluded
+spot (the gripper above it) keeps the detection. No Zenoh here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from shared.config import DetectionConfig, GridConfig
+from shared.markers import CUBE_RGBA, CUBE_SIZE
+from shared.schemas import CameraFrame, ObjectDetection
+
+
+@dataclass
+class CubeSighting:
+    """One resting cube seen in one frame."""
+
+    pos: np.ndarray  # centre, world frame, metres
+    top_area_frac: float  # visible top area / CUBE_SIZE^2
+    pixels: int
+
+
+def _hsv_of(rgba) -> np.ndarray:
+    px = np.array([[[round(255 * c) for c in rgba[:3]]]], dtype=np.uint8)
+    return cv2.cvtColor(px, cv2.COLOR_RGB2HSV)[0, 0].astype(int)
+
+
+class _Deprojector:
+    """World points of chosen pixels of a frame (rays cached per K and image size)."""
+
+    def __init__(self, frame: CameraFrame) -> None:
+        self.frame = frame
+        k = frame.K
+        self.fx, self.fy, self.cx, self.cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+        self.rot = frame.world_from_camera[:3, :3]
+        self.trans = frame.world_from_camera[:3, 3]
+
+    def world(self, us: np.ndarray, vs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(world points [N,3], valid mask [N], horizontal-plane footprint of each pixel [N])."""
+        z = self.frame.depth[vs, us].astype(float)
+        ok = np.isfinite(z) & (z > 0)
+        z = np.where(ok, z, 0.0)
+        rays = np.stack([(us - self.cx) / self.fx, (vs - self.cy) / self.fy, np.ones_like(z)], axis=1)
+        pts = (rays * z[:, None]) @ self.rot.T + self.trans
+        ray_w = rays @ self.rot.T
+        norm = np.linalg.norm(rays, axis=1)
+        cos_theta = 1.0 / norm  # angle to the optical axis
+        cos_phi = np.abs(ray_w[:, 2]) / norm  # incidence on a horizontal plane
+        foot = z ** 2 / (self.fx * self.fy) * cos_theta / np.maximum(cos_phi, 1e-3)
+        return pts, ok, foot
+
+    def project(self, p: np.ndarray) -> tuple[float, float, float] | None:
+        c = self.rot.T @ (np.asarray(p, dtype=float) - self.trans)
+        if c[2] <= 1e-6:
+            return None
+        return (self.fx * c[0] / c[2] + self.cx, self.fy * c[1] / c[2] + self.cy, float(c[2]))
+
+    def window(self, p: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """Pixel coordinates of the square window covering a world disc around p (or None)."""
+        proj = self.project(p)
+        if proj is None:
+            return None
+        u, v, depth = proj
+        r = int(np.ceil(self.fx * radius_m / depth)) + 1
+        h, w = self.frame.depth.shape
+        u0, u1 = max(int(u) - r, 0), min(int(u) + r + 1, w)
+        v0, v1 = max(int(v) - r, 0), min(int(v) + r + 1, h)
+        if u0 >= u1 or v0 >= v1:
+            return None
+        vv, uu = np.mgrid[v0:v1, u0:u1]
+        return uu.ravel(), vv.ravel()
+
+
+class CubeFinder:
+    """The per-frame part: every cube resting on the table in one overhead frame."""
+
+    def __init__(self, config: DetectionConfig, table_z: float = 0.0, size: float = CUBE_SIZE) -> None:
+        self.config, self.table_z, self.size = config, table_z, size
+        h, s, _ = _hsv_of(CUBE_RGBA)
+        self.h, self.s = int(h), int(s)
+        self.last_rejects: list[str] = []
+
+    def color_mask(self, rgb: np.ndarray) -> np.ndarray:
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        tol = self.config.chroma_tol
+        dh = max(2, int(round(tol * 180)))
+        ds = max(6, int(round(tol * 255 * 2)))
+        lo = np.array([max(self.h - dh, 0), max(self.s - ds, 0), 30], dtype=np.uint8)
+        hi = np.array([min(self.h + dh, 179), min(self.s + ds, 255), 255], dtype=np.uint8)
+        return cv2.inRange(hsv, lo, hi)
+
+    def find_resting_cubes(self, frame: CameraFrame) -> list[CubeSighting]:
+        cfg = self.config
+        self.last_rejects = []
+        mask = self.color_mask(frame.rgb)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        if n < 2:
+            return []
+        dp = _Deprojector(frame)
+        top_z = self.table_z + self.size
+        out = []
+        for lab in range(1, n):
+            if stats[lab, cv2.CC_STAT_AREA] < 4:
+                continue
+            x0, y0 = stats[lab, cv2.CC_STAT_LEFT], stats[lab, cv2.CC_STAT_TOP]
+            w, h = stats[lab, cv2.CC_STAT_WIDTH], stats[lab, cv2.CC_STAT_HEIGHT]
+            vs, us = np.nonzero(labels[y0:y0 + h, x0:x0 + w] == lab)
+            pts, ok, foot = dp.world(us + x0, vs + y0)
+            top = ok & (np.abs(pts[:, 2] - top_z) < cfg.height_tol_m)
+            frac = float(foot[top].sum()) / self.size ** 2
+            if frac < cfg.area_min_frac:
+                self.last_rejects.append(f"top area {frac:.2f} of a face")
+                continue
+            if frac > 1.6:
+                self.last_rejects.append(f"top area {frac:.2f} faces: not a cube")
+                continue
+            xy = (pts[top, :2] * foot[top, None]).sum(axis=0) / foot[top].sum()
+            pos = np.array([xy[0], xy[1], self.table_z + 0.5 * self.size])
+            if self._something_near(dp, pos):
+                self.last_rejects.append("a foreign object is near")
+                continue
+            out.append(CubeSighting(pos=pos, top_area_frac=frac, pixels=int(top.sum())))
+        return out
+
+    def _something_near(self, dp: _Deprojector, pos: np.ndarray) -> bool:
+        cfg = self.config
+        win = dp.window(np.array([pos[0], pos[1], self.table_z]), cfg.hand_clear_m)
+        if win is None:
+            return True
+        pts, ok, _ = dp.world(*win)
+        d = np.hypot(pts[:, 0] - pos[0], pts[:, 1] - pos[1])
+        above = pts[:, 2] - self.table_z
+        cube_itself = (np.abs(pts[:, 0] - pos[0]) <= 0.75 * self.size) & \
+                      (np.abs(pts[:, 1] - pos[1]) <= 0.75 * self.size) & (above <= self.size + cfg.height_tol_m)
+        foreign = ok & (d < cfg.hand_clear_m) & (above > 0.008) & (above < cfg.hand_clear_height_m) & ~cube_itself
+        return bool(foreign.any())
+
+    def spot_is_empty(self, frame: CameraFrame, pos: np.ndarray) -> bool:
+        """True when the table itself is seen where the cube was (not when the spot is occluded)."""
+        dp = _Deprojector(frame)
+        win = dp.window(np.array([pos[0], pos[1], self.table_z]), 0.35 * self.size)
+        if win is None:
+            return False
+        pts, ok, _ = dp.world(*win)
+        inside = ok & (np.abs(pts[:, 0] - pos[0]) < 0.35 * self.size) & \
+            (np.abs(pts[:, 1] - pos[1]) < 0.35 * self.size)
+        if inside.sum() < 1:
+            return False
+        table = inside & (np.abs(pts[:, 2] - self.table_z) < self.config.height_tol_m)
+        return bool(table.sum() >= 0.8 * inside.sum())
+
+
+class ObjectDetector:
+    """`step(frame)` -> one `ObjectDetection` per overhead frame (event detected/cleared/update)."""
+
+    def __init__(self, config: DetectionConfig, grid: GridConfig) -> None:
+        self.config, self.grid = config, grid
+        self.finder = CubeFinder(config, grid.table_z)
+        self.reset()
+
+    def reset(self) -> None:
+        self.pos: np.ndarray | None = None  # the detected cube, None while nothing is reported
+        self.cell: list[int] | None = None
+        self._pending: list[np.ndarray] = []
+        self._empty_frames = 0
+        self._last_t: float | None = None
+        self.counters = {"detected": 0, "cleared": 0, "off_grid": 0}
+
+    @property
+    def detected(self) -> bool:
+        return self.pos is not None
+
+    def step(self, frame: CameraFrame) -> ObjectDetection:
+        if self._last_t is not None and frame.t < self._last_t:
+            self.reset()
+        self._last_t = frame.t
+        sightings = self.finder.find_resting_cubes(frame)
+        if self.pos is None:
+            return self._step_idle(frame.t, sightings)
+        return self._step_detected(frame, sightings)
+
+    def _msg(self, t: float, event: str) -> ObjectDetection:
+        pos = self.pos if self.pos is not None else np.zeros(3)
+        return ObjectDetection(t=t, detected=self.pos is not None, event=event,  # type: ignore[arg-type]
+                               pos=np.asarray(pos, dtype=float), cell=self.cell)
+
+    def _step_idle(self, t: float, sightings: list[CubeSighting]) -> ObjectDetection:
+        cfg = self.config
+        if not sightings:
+            self._pending = []
+            return self._msg(t, "update")
+        if self._pending:
+            ref = self._pending[0]
+            near = [s for s in sightings if np.linalg.norm(s.pos - ref) < cfg.stable_tol_m]
+            if near:
+                self._pending.append(near[0].pos)
+            else:
+                self._pending = [sightings[0].pos]
+        else:
+            self._pending = [sightings[0].pos]
+        if len(self._pending) < cfg.debounce_frames:
+            return self._msg(t, "update")
+        pos = np.mean(self._pending, axis=0)
+        self._pending = []
+        cell = self.grid.cell_of(float(pos[0]), float(pos[1]))
+        if cell is None:
+            self.counters["off_grid"] += 1
+            return self._msg(t, "update")
+        self.pos, self.cell, self._empty_frames = pos, list(cell), 0
+        self.counters["detected"] += 1
+        return self._msg(t, "detected")
+
+    def _step_detected(self, frame: CameraFrame, sightings: list[CubeSighting]) -> ObjectDetection:
+        cfg = self.config
+        assert self.pos is not None
+        if any(np.linalg.norm(s.pos - self.pos) < 2 * cfg.stable_tol_m for s in sightings):
+            self._empty_frames = 0
+            return self._msg(frame.t, "update")
+        if self.finder.spot_is_empty(frame, self.pos):
+            self._empty_frames += 1
+        if self._empty_frames < cfg.clear_frames:
+            return self._msg(frame.t, "update")
+        msg = self._msg(frame.t, "cleared")
+        msg.detected = False
+        self.pos, self.cell, self._empty_frames = None, None, 0
+        self.counters["cleared"] += 1
+        return msg

@@ -1,0 +1,208 @@
+"""The paper's feature vector (Sec. III-B) from one keypoint measurement per frame; no Zenoh here.
+
+Layout version 1 (``LAYOUT_VERSION``), ``FEATURE_SIZE`` = 34 float32 entries, world (= robot base)
+frame, metres, seconds; README.md of this service is the user-facing table:
+
+====  =================  ====================================================  =========
+idx   name               meaning                                               unit
+====  =================  ====================================================  =========
+0-2   palm.{x,y,z}       palm position                                         m
+3-5   elbow.{x,y,z}      elbow position                                        m
+6-8   shoulder.{x,y,z}   shoulder position                                     m
+9-11  head.{x,y,z}       head position h                                       m
+12-14 normal.{x,y,z}     head normal (unit; the head frame's +x axis)          1
+15-16 psi.{x,y}          gaze-table intersection (x, y)                        m
+17-33 d_<same names>     time derivative of each entry above, same order       unit / s
+====  =================  ====================================================  =========
+
+Invalid entries (not measured, occluded, gaze not hitting the table, too few samples for a
+velocity) have ``valid[k] = False`` and ``f[k] = NaN``; nothing is ever filled in.
+
+Velocities are the slope of a least-squares line through the valid samples of the last
+``vel_window_s`` seconds, using the measurements' own times, so dropped frames and uneven rates do
+not bias them and the window filters the noise (for exactly linear motion the slope is exact).
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.arm import quat_to_mat
+from shared.config import PerceptionConfig, Settings
+from shared.schemas import Features
+
+LAYOUT_VERSION = 1
+
+#: the position groups of the vector, in order, with their sizes
+GROUPS: tuple[tuple[str, int], ...] = (
+    ("palm", 3), ("elbow", 3), ("shoulder", 3), ("head", 3), ("normal", 3), ("psi", 2),
+)
+_AXES = "xyz"
+POSITION_NAMES: tuple[str, ...] = tuple(f"{g}.{_AXES[k]}" for g, n in GROUPS for k in range(n))
+VELOCITY_NAMES: tuple[str, ...] = tuple(f"d_{name}" for name in POSITION_NAMES)
+#: every entry's name, index = position in the vector
+FEATURE_NAMES: tuple[str, ...] = POSITION_NAMES + VELOCITY_NAMES
+FEATURE_INDEX: dict[str, int] = {name: k for k, name in enumerate(FEATURE_NAMES)}
+N_POSITION = len(POSITION_NAMES)  # 17
+FEATURE_SIZE = len(FEATURE_NAMES)  # 34
+
+
+def _group_slices() -> dict[str, slice]:
+    out, k = {}, 0
+    for g, n in GROUPS:
+        out[g] = slice(k, k + n)
+        k += n
+    return out
+
+
+#: slice of each group's position entries; its velocity is at the same slice + N_POSITION
+GROUP_SLICE: dict[str, slice] = _group_slices()
+VELOCITY_SLICE: dict[str, slice] = {g: slice(s.start + N_POSITION, s.stop + N_POSITION)
+                                    for g, s in GROUP_SLICE.items()}
+
+TABLE_NORMAL = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass
+class Keypoints:
+    """One measurement of the person, world frame, metres; ``None`` marks a keypoint not measured.
+
+    ``t`` is the time the measurement describes (sim time of the sensed state).
+    """
+
+    t: float
+    palm: np.ndarray | None = None
+    elbow: np.ndarray | None = None
+    shoulder: np.ndarray | None = None
+    head_pos: np.ndarray | None = None
+    head_normal: np.ndarray | None = None  # unit vector, the head frame's +x axis
+    placement_id: int | None = None
+    frame: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+def head_normal_from_quat(q: np.ndarray) -> np.ndarray:
+    """The head normal: the +x axis of the head frame given as a w x y z quaternion."""
+    q = np.asarray(q, dtype=float)
+    return quat_to_mat(q / np.linalg.norm(q))[:, 0]
+
+
+def tilt_down(normal: np.ndarray, tilt_deg: float, up: np.ndarray = TABLE_NORMAL) -> np.ndarray | None:
+    """The gaze g: ``normal`` rotated by ``tilt_deg`` towards the table, within the vertical plane
+    that contains it. None when that plane is undefined (the normal points straight up or down)."""
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    vertical = float(n @ up)
+    horizontal = n - vertical * up
+    hn = float(np.linalg.norm(horizontal))
+    if hn < 1e-9:
+        return None
+    u = horizontal / hn
+    elevation = math.atan2(vertical, hn) - math.radians(tilt_deg)
+    return math.cos(elevation) * u + math.sin(elevation) * up
+
+
+def gaze_table_intersection(h: np.ndarray, g: np.ndarray, n_t: np.ndarray, p: np.ndarray,
+                            min_incidence_deg: float = 1.0,
+                            max_range_m: float = math.inf) -> np.ndarray | None:
+    """psi = h - ((n_t . (h - p)) / (n_t . g)) g, or None when the gaze does not hit the table:
+    parallel to it (within ``min_incidence_deg``), pointing away from it, or hitting it farther than
+    ``max_range_m`` from h."""
+    h, g, n_t, p = (np.asarray(a, dtype=float) for a in (h, g, n_t, p))
+    g = g / np.linalg.norm(g)
+    n_t = n_t / np.linalg.norm(n_t)
+    denom = float(n_t @ g)
+    height = float(n_t @ (h - p))  # signed distance of h above the plane
+    if abs(denom) < math.sin(math.radians(min_incidence_deg)) or abs(denom) < 1e-12:
+        return None
+    lam = -height / denom  # distance along g to the plane
+    if lam <= 0.0 or lam > max_range_m:
+        return None
+    return h - (height / denom) * g
+
+
+class _LineFitVelocity:
+    """Velocity of one group: slope of a least-squares line over a time window of valid samples."""
+
+    def __init__(self, window_s: float, min_samples: int) -> None:
+        self.window_s, self.min_samples = window_s, min_samples
+        self.samples: deque[tuple[float, np.ndarray]] = deque()
+
+    def reset(self) -> None:
+        self.samples.clear()
+
+    def update(self, t: float, value: np.ndarray | None) -> np.ndarray | None:
+        if value is not None:
+            self.samples.append((t, np.asarray(value, dtype=float)))
+        while self.samples and self.samples[0][0] < t - self.window_s - 1e-9:
+            self.samples.popleft()
+        if len(self.samples) < self.min_samples:
+            return None
+        ts = np.array([s[0] for s in self.samples])
+        if ts[-1] - ts[0] < 0.25 * self.window_s:
+            return None
+        xs = np.stack([s[1] for s in self.samples])
+        tc = ts - ts.mean()
+        return (tc @ (xs - xs.mean(axis=0))) / float(tc @ tc)
+
+
+class FeatureExtractor:
+    """Turns a stream of `Keypoints` into `Features` messages (one per input frame)."""
+
+    def __init__(self, config: PerceptionConfig, table_z: float = 0.0) -> None:
+        self.config = config
+        self.table_point = np.array([0.0, 0.0, table_z])
+        self._vel = {g: _LineFitVelocity(config.vel_window_s, config.vel_min_samples) for g, _ in GROUPS}
+        self._last_t: float | None = None
+
+    @classmethod
+    def from_settings(cls, settings: Settings) -> "FeatureExtractor":
+        return cls(settings.perception, settings.grid.table_z)
+
+    def reset(self) -> None:
+        for v in self._vel.values():
+            v.reset()
+        self._last_t = None
+
+    def positions(self, kp: Keypoints) -> dict[str, np.ndarray | None]:
+        """The position groups of one measurement (psi computed here)."""
+        out: dict[str, np.ndarray | None] = {
+            "palm": kp.palm, "elbow": kp.elbow, "shoulder": kp.shoulder, "head": kp.head_pos,
+            "normal": None, "psi": None,
+        }
+        if kp.head_normal is not None:
+            n = np.asarray(kp.head_normal, dtype=float)
+            norm = float(np.linalg.norm(n))
+            if norm > 1e-9 and math.isfinite(norm):
+                out["normal"] = n / norm
+        if out["normal"] is not None and kp.head_pos is not None:
+            g = tilt_down(out["normal"], self.config.gaze_tilt_deg)
+            if g is not None:
+                psi = gaze_table_intersection(kp.head_pos, g, TABLE_NORMAL, self.table_point,
+                                              self.config.psi_min_incidence_deg,
+                                              self.config.psi_max_range_m)
+                out["psi"] = None if psi is None else psi[:2]
+        for k, v in out.items():
+            if v is not None and not np.all(np.isfinite(v)):
+                out[k] = None
+        return out
+
+    def step(self, kp: Keypoints, stamp: float | None = None) -> Features:
+        """Features of one measurement, stamped with ``stamp`` (default: the measurement's t)."""
+        if self._last_t is not None and kp.t < self._last_t:
+            self.reset()  # time went back: a new run, the old samples mean nothing
+        self._last_t = kp.t
+        f = np.full(FEATURE_SIZE, np.nan, dtype=np.float32)
+        pos = self.positions(kp)
+        for g, _ in GROUPS:
+            value = pos[g]
+            if value is not None:
+                f[GROUP_SLICE[g]] = value
+            vel = self._vel[g].update(kp.t, value)
+            if vel is not None:
+                f[VELOCITY_SLICE[g]] = vel
+        return Features(t=kp.t if stamp is None else stamp, f=f, valid=np.isfinite(f),
+                        layout=LAYOUT_VERSION, placement_id=kp.placement_id, frame=kp.frame)

@@ -1,0 +1,80 @@
+"""Fixtures shared by all tests: free loopback ports, a real Zenoh router process, settings for it.
+
+Everything runs on 127.0.0.1 with multicast scouting off (shared/bus.py never enables it).
+"""
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from shared.config import Settings
+
+ROOT = Path(__file__).resolve().parents[1]
+REFERENCE = ROOT.parent / "shared" / "reference"
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_port(port: int, timeout: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
+
+
+def service_env(router: str, **extra: str) -> dict[str, str]:
+    """Environment for a child process that joins the test router."""
+    env = dict(os.environ)
+    env["HANDOVER_ZENOH__ROUTER"] = router
+    env.update(extra)
+    return env
+
+
+def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=timeout)
+
+
+@pytest.fixture
+def router_endpoint():
+    """A real Zenoh router process (`handover router`) on a free loopback port."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    proc = subprocess.Popen([sys.executable, "-m", "shared.cli", "router"], cwd=ROOT,
+                            env=service_env(endpoint), stderr=subprocess.DEVNULL)
+    try:
+        wait_port(port)
+        yield endpoint
+    finally:
+        stop_process(proc)
+
+
+@pytest.fixture
+def settings(router_endpoint) -> Settings:
+    """Settings of a client of the test router."""
+    return Settings(zenoh={"mode": "client", "router": router_endpoint})
+
+
+@pytest.fixture
+def reference_dir() -> Path:
+    if not REFERENCE.is_dir():
+        pytest.skip("../shared/reference is not beside the repo")
+    return REFERENCE

@@ -1,0 +1,160 @@
+"""Every message round-trips through encode/decode; wrong versions and invalid content are errors."""
+import dataclasses
+import typing
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+from hypothesis.extra import numpy as hnp
+
+from shared import schemas
+from shared.codec import packb
+from shared.schemas import ALL_MESSAGES, SchemaError
+
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+unit = st.floats(0.0, 1.0)
+small_text = st.text(max_size=12)
+json_like = st.dictionaries(st.text(max_size=6), st.one_of(st.integers(-9, 9), small_text, st.booleans()), max_size=3)
+
+#: fields whose valid values are constrained beyond their type
+SPECIAL = {
+    "gripper": unit, "p_hat": unit, "cell": st.lists(st.integers(0, 4), min_size=2, max_size=2),
+    "goal_cell": st.one_of(st.none(), st.lists(st.integers(0, 4), min_size=2, max_size=2)),
+    "t": st.floats(0.0, 1e6), "wall": st.floats(0.0, 2e9),
+}
+
+
+def _scalar(hint):
+    origin = typing.get_origin(hint)
+    if origin is typing.Literal:
+        return st.sampled_from(typing.get_args(hint))
+    if origin in (typing.Union, __import__("types").UnionType):
+        return st.one_of(*[st.none() if a is type(None) else _scalar(a) for a in typing.get_args(hint)])
+    if hint is float:
+        return finite
+    if hint is int:
+        return st.integers(-2**40, 2**40)
+    if hint is bool:
+        return st.booleans()
+    if hint is str:
+        return small_text
+    if hint is dict or origin is dict:
+        return json_like
+    if origin is list:
+        (item,) = typing.get_args(hint)
+        return st.lists(_scalar(item), max_size=4)
+    raise AssertionError(f"no strategy for {hint}")
+
+
+@st.composite
+def messages(draw, cls):
+    hints = typing.get_type_hints(cls)
+    dims = {name: draw(st.integers(1, 4)) for name in ("T", "N", "K", "H", "W", "n", "m")}
+    dims["n"], dims["m"] = max(dims["n"], 5), max(dims["m"], 5)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if "dtype" in f.metadata:
+            shape = tuple(dims[s] if isinstance(s, str) else s for s in f.metadata["shape"])
+            dtype = f.metadata["dtype"]
+            if dtype.kind == "f":
+                elements = st.floats(0, 1, width=dtype.itemsize * 8) if f.name in ("p", "p_bar", "gripper") \
+                    else st.floats(-1e3, 1e3, width=dtype.itemsize * 8)
+            else:
+                elements = None
+            kwargs[f.name] = draw(hnp.arrays(dtype, shape, elements=elements))
+        else:
+            kwargs[f.name] = draw(SPECIAL.get(f.name, _scalar(hints[f.name])))
+    if cls is schemas.HumanSkeleton:
+        q = draw(hnp.arrays(np.float64, 4, elements=st.floats(0.1, 1.0)))
+        kwargs["head_quat"] = q / np.linalg.norm(q)
+    if cls is schemas.Trajectory:
+        steps = draw(hnp.arrays(np.float64, dims["T"], elements=st.floats(0.001, 1.0)))
+        kwargs["times"] = np.cumsum(steps)
+    if cls is schemas.ObjectTruth:
+        n = dims["N"]
+        kwargs.update(ids=[str(i) for i in range(n)], held_by_human=[False] * n, held_by_robot=[False] * n)
+    if cls is schemas.Features:
+        kwargs["valid"] = kwargs["valid"] & np.isfinite(kwargs["f"])
+    return cls(**kwargs)
+
+
+def _equal(a, b):
+    if isinstance(a, np.ndarray):
+        return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+    return a == b
+
+
+@pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.__name__)
+def test_every_schema_round_trips(cls):
+    @settings(max_examples=40, deadline=None)
+    @given(messages(cls))
+    def check(msg):
+        out = cls.decode(msg.encode())
+        for f in dataclasses.fields(cls):
+            assert _equal(getattr(out, f.name), getattr(msg, f.name)), f.name
+
+    check()
+
+
+def _skeleton(**over):
+    base = dict(t=1.0, palm=np.zeros(3), elbow=np.zeros(3), shoulder=np.zeros(3), head_pos=np.zeros(3),
+                head_quat=np.array([1.0, 0, 0, 0]))
+    base.update(over)
+    return schemas.HumanSkeleton(**base)
+
+
+def test_a_wrong_version_is_an_error():
+    d = _skeleton().to_dict()
+    d["v"] = 99
+    with pytest.raises(SchemaError, match="version"):
+        schemas.HumanSkeleton.decode(packb(d))
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"palm": np.array([0.0, np.nan, 0.0])}, "non-finite"),
+    ({"palm": np.zeros(4)}, "shape"),
+    ({"head_quat": np.array([2.0, 0, 0, 0])}, "unit quaternion"),
+    ({"side": "middle"}, "not one of"),
+    ({"t": -1.0}, "negative"),
+    ({"t": float("inf")}, "not finite"),
+    ({"holding": "yes"}, "bool"),
+])
+def test_invalid_content_is_an_error(change, match):
+    d = _skeleton().to_dict()
+    d.update(change)
+    with pytest.raises(SchemaError, match=match):
+        schemas.HumanSkeleton.decode(packb(d))
+
+
+def test_a_missing_field_is_an_error():
+    d = _skeleton().to_dict()
+    del d["palm"]
+    with pytest.raises(SchemaError, match="missing field"):
+        schemas.HumanSkeleton.decode(packb(d))
+
+
+def test_a_non_map_payload_is_an_error():
+    with pytest.raises(SchemaError):
+        schemas.Heatmap.decode(packb([1, 2, 3]))
+
+
+def test_trajectory_shapes_must_agree_and_times_increase():
+    ok = dict(t=0.0, id="a", kind="predictive", times=np.array([0.0, 0.1]), q=np.zeros((2, 7)), gripper=np.ones(2))
+    schemas.Trajectory(**ok).encode()
+    with pytest.raises(SchemaError, match="disagrees"):
+        schemas.Trajectory(**{**ok, "q": np.zeros((3, 7))}).encode()
+    with pytest.raises(SchemaError, match="increasing"):
+        schemas.Trajectory(**{**ok, "times": np.array([0.1, 0.1])}).encode()
+
+
+def test_heatmap_cell_must_lie_on_the_map():
+    with pytest.raises(SchemaError, match="outside"):
+        schemas.Heatmap(t=0.0, p=np.zeros((5, 10)), p_bar=np.zeros((5, 10)), p_hat=0.0, cell=[5, 0]).encode()
+
+
+def test_another_tool_can_publish_a_skeleton_with_plain_lists():
+    raw = msgpack.packb({"v": 1, "t": 0.5, "palm": [0.1, 0.2, 0.3], "elbow": [0, 0, 0], "shoulder": [0, 0, 0],
+                         "head_pos": [0, 0, 1], "head_quat": [1, 0, 0, 0], "holding": True, "side": "left"})
+    msg = schemas.HumanSkeleton.decode(raw)
+    assert msg.palm.dtype == np.float64 and msg.side == "left"

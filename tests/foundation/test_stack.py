@@ -1,0 +1,118 @@
+"""The supervised stack: supervisord starts everything, restarts a killed service, and stops cleanly."""
+import base64
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import pytest
+
+from shared.config import Settings
+from shared.keys import Keys
+from shared.stack import PROGRAMS, SERVICES, Stack
+
+from tests.conftest import ROOT, free_port, stop_process
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def project_processes(run_dir: Path) -> list[int]:
+    """Pids of processes whose environment names this stack's run dir."""
+    marker = f"HANDOVER_RUN_DIR={run_dir}".encode()
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            if marker in (entry / "environ").read_bytes().split(b"\0"):
+                pids.append(int(entry.name))
+        except OSError:
+            continue
+    return pids
+
+
+@pytest.fixture
+def stack(tmp_path):
+    settings = Settings(zenoh={"router": f"tcp/127.0.0.1:{free_port()}"}, run_dir=tmp_path / "run",
+                        control={"port": free_port(), "db": str(tmp_path / "handover.db")})
+    st = Stack(settings)
+    try:
+        st.up(timeout=90)
+        st.wait_healthy(timeout=90)
+        yield st
+    finally:
+        st.down()
+
+
+def test_up_starts_every_program_and_each_service_is_healthy(stack):
+    states = stack.program_states()
+    assert set(states) == set(PROGRAMS) and set(states.values()) == {"RUNNING"}
+    health = stack.health()
+    for name in SERVICES:
+        assert health[name]["alive"], name
+        assert health[name]["heartbeat_age_s"] < 2.0, name
+
+
+def test_a_service_killed_with_sigkill_is_restarted_and_seen_alive_again(stack):
+    victim = "perception"
+    before = {p["name"]: p["pid"] for p in stack.program_info()}[victim]
+    os.kill(before, signal.SIGKILL)
+    deadline = time.monotonic() + 60
+    after = before
+    while time.monotonic() < deadline:
+        info = {p["name"]: p for p in stack.program_info()}[victim]
+        if info["statename"] == "RUNNING" and info["pid"] != before:
+            after = info["pid"]
+            break
+        time.sleep(0.2)
+    assert after != before, "supervisord did not restart the killed service"
+    health = stack.wait_healthy(timeout=60)
+    assert health[victim]["alive"]
+
+
+def test_a_third_party_zenoh_client_reads_project_topics_with_plain_msgpack(stack):
+    cli = Path(sys.executable).parent / "zenoh"
+    if not cli.exists():
+        pytest.skip("zenoh-cli is not installed")
+    key = Keys(stack.settings.workcell).heartbeat_all
+    proc = subprocess.Popen(
+        [str(cli), "--mode", "client", "--connect", stack.settings.zenoh.router,
+         "--cfg", "scouting/multicast/enabled:false", "subscribe", "-k", key, "--decoder", "base64"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = ""
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not line.strip():
+            line = proc.stdout.readline()
+    finally:
+        stop_process(proc)
+    assert line.strip(), "zenoh-cli printed nothing"
+    payload = base64.b64decode(line.strip().split()[-1])
+    beat = msgpack.unpackb(payload)
+    assert beat["v"] == 1 and beat["service"] in SERVICES and "counters" in beat
+
+
+def test_handover_up_then_down_leaves_no_process_of_the_project_behind(tmp_path):
+    run_dir = tmp_path / "run"
+    overrides = ["--set", f"zenoh.router=tcp/127.0.0.1:{free_port()}", "--set", f"run_dir={run_dir}",
+                 "--set", f"control.port={free_port()}", "--set", f"control.db={tmp_path / 'h.db'}"]
+    up = subprocess.run([sys.executable, "-m", "shared.cli", "up", *overrides], cwd=ROOT,
+                        capture_output=True, text=True, timeout=180)
+    try:
+        assert up.returncode == 0, up.stderr
+        assert "stack is up" in up.stdout
+        assert len(project_processes(run_dir)) >= len(PROGRAMS) + 1
+        status = subprocess.run([sys.executable, "-m", "shared.cli", "status", *overrides], cwd=ROOT,
+                                capture_output=True, text=True, timeout=60)
+        assert status.returncode == 0 and status.stdout.count("RUNNING") == len(PROGRAMS)
+    finally:
+        down = subprocess.run([sys.executable, "-m", "shared.cli", "down", *overrides], cwd=ROOT,
+                              capture_output=True, text=True, timeout=60)
+    assert down.returncode == 0, down.stderr
+    deadline = time.monotonic() + 10
+    while project_processes(run_dir) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert project_processes(run_dir) == []
