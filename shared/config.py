@@ -92,7 +92,8 @@ class SimConfig(BaseModel):
     cameras: bool = True
     camera_width: int = Field(320, ge=16, le=1920)
     camera_height: int = Field(240, ge=16, le=1080)
-    watchdog_s: float = Field(0.5, gt=0, description="decelerate when no trajectory arrives for this long mid-motion")
+    watchdog_s: float = Field(1.0, gt=0, description="decelerate when no planner message (trajectory, status, "
+                              "heartbeat) arrives for this long (sim s) mid-motion")
 
 
 class SensingConfig(BaseModel):
@@ -119,7 +120,9 @@ class DetectionConfig(BaseModel):
     area_min_frac: float = Field(0.6, gt=0, le=1, description="min visible fraction of the top face")
     hand_clear_m: float = Field(0.06, ge=0, description="no foreign object within this xy radius")
     hand_clear_height_m: float = Field(0.12, ge=0, description="foreign objects above this are ignored")
-    chroma_tol: float = Field(0.045, gt=0, description="max chromaticity distance to CUBE_RGBA")
+    hue_tol_deg: float = Field(40.0, gt=0, le=180, description="max hue distance to CUBE_RGBA's hue (lighting and overexposure shift it)")
+    sat_range: tuple[int, int] = Field((30, 210), description="HSV saturation (0-255) of cube pixels")
+    min_value: int = Field(60, ge=0, le=255, description="min HSV value (brightness) of cube pixels")
 
 
 class CameraKeypointConfig(BaseModel):
@@ -127,7 +130,8 @@ class CameraKeypointConfig(BaseModel):
 
     camera: str = "base"
     color_tol: int = Field(60, ge=1, le=255, description="max per-channel distance to a marker colour")
-    min_visible_frac: float = Field(0.5, gt=0, le=1, description="min visible fraction of a marker disc")
+    min_visible_frac: float = Field(0.2, gt=0, le=1, description="min visible fraction of a marker disc")
+    max_fit_rms_m: float = Field(0.002, gt=0, description="max RMS residual of a marker's sphere fit")
     max_depth_m: float = Field(4.0, gt=0)
 
 
@@ -155,6 +159,34 @@ class PlannerConfig(BaseModel):
     gamma: float = Field(0.3, ge=0, le=1, description="execution limit on p_hat for predictive actions")
     tol_x_cells: int = Field(1, ge=0)
     tol_y_cells: int = Field(2, ge=0)
+    # motions (services/planner/README.md)
+    traverse_height: float = Field(0.20, gt=0.05, le=0.6, description="TCP height above the table for traversals")
+    pregrasp_clearance: float = Field(0.05, gt=0, le=0.3, description="TCP height above the cube top at pre-grasp")
+    bin_pos: list[float] = Field(default_factory=lambda: [0.10, -0.60, 0.25],
+                                 description="world TCP position where the cube is dropped into the bin")
+    velocity_scale: float = Field(1.0, gt=0, le=1, description="fraction of the arm's joint velocity limits (both modes)")
+    grasp_close_s: float = Field(0.4, gt=0, description="dwell at the grasp pose while the gripper closes")
+    drop_s: float = Field(0.3, gt=0, description="dwell over the bin while the gripper opens")
+    start_latency_s: float = Field(0.10, ge=0, description="a new trajectory starts this long after its input's t")
+    latency_charge: Literal["fixed", "wall"] = Field(
+        "fixed", description="lockstep: charge start_latency_s, or the measured planning wall time if longer")
+    # preemption hysteresis
+    dwell_s: float = Field(0.3, ge=0, description="min sim time between two predictive trajectories")
+    persist: int = Field(2, ge=1, description="heatmaps in a row a new predictive cell must win")
+    retry_s: float = Field(0.1, gt=0, description="retry a blocked motion after this much sim time")
+    # collision model
+    human_margin: float = Field(0.03, ge=0, description="safety margin around the person's arm and head, m")
+    table_margin: float = Field(0.01, ge=0)
+    cube_margin: float = Field(0.01, ge=0)
+    # STOMP and the OMPL fallback
+    stomp_waypoints: int = Field(32, ge=8, le=256)
+    stomp_rollouts: int = Field(10, ge=2)
+    stomp_iterations: int = Field(60, ge=1)
+    stomp_budget_s: float = Field(0.25, gt=0, description="wall-time budget of one STOMP solve")
+    ompl_time_s: float = Field(1.0, gt=0)
+    ompl_resolution: float = Field(0.005, gt=0, le=0.05, description="validity check resolution, fraction of extent")
+    ompl_process: bool = Field(True, description="run OMPL in a spawn worker process (it holds the GIL)")
+    seed: int = 0
 
 
 class ControlConfig(BaseModel):

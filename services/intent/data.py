@@ -7,7 +7,8 @@ A `PlacementSet` holds P recorded trajectories, frames concatenated:
 - per trajectory: ``cell`` int64[P, 2] (true cell (i, j) of the placed object), ``pos`` float64[P, 3]
   (true object position at release), ``participant`` int64[P], ``release`` int64[P] (frame index,
   within the trajectory, of the first frame after the object left the hand), ``t0`` int64[P] (frame
-  index of the start of the hand's motion);
+  index of the start of the hand's motion), ``arrive`` int64[P] (frame index at which the cube
+  touches the table: the end of the reach);
 - ``grid`` (n, m, cell, x0, y_center) and ``meta`` (generator, seed, feature layout, names...).
 
 Trajectory p has length T_p = offsets[p+1] - offsets[p]; frame t of it has confidence
@@ -38,6 +39,7 @@ class PlacementSet:
     participant: np.ndarray
     release: np.ndarray
     t0: np.ndarray
+    arrive: np.ndarray
     grid: dict[str, Any]
     meta: dict[str, Any] = field(default_factory=dict)
 
@@ -63,7 +65,9 @@ class PlacementSet:
     @classmethod
     def from_trajectories(cls, trajs: list[dict[str, Any]], grid: dict[str, Any],
                           meta: dict[str, Any] | None = None) -> "PlacementSet":
-        """From dicts with f[T, k], valid[T, k], t[T], cell, pos, participant, release, t0."""
+        """From dicts with f[T, k], valid[T, k], t[T], cell, pos, participant, release, [t0, arrive].
+
+        ``t0`` defaults to 0 and ``arrive`` to ``release``."""
         if not trajs:
             raise ValueError("no trajectories")
         lengths = [len(tr["f"]) for tr in trajs]
@@ -77,6 +81,7 @@ class PlacementSet:
             participant=np.array([tr["participant"] for tr in trajs], np.int64),
             release=np.array([tr["release"] for tr in trajs], np.int64),
             t0=np.array([tr.get("t0", 0) for tr in trajs], np.int64),
+            arrive=np.array([tr.get("arrive", tr["release"]) for tr in trajs], np.int64),
             grid=dict(grid), meta=dict(meta or {}))
 
     def subset(self, idx: np.ndarray | list[int]) -> "PlacementSet":
@@ -87,21 +92,21 @@ class PlacementSet:
         return PlacementSet(cat(self.f), cat(self.valid), cat(self.t),
                             np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
                             self.cell[idx], self.pos[idx], self.participant[idx], self.release[idx],
-                            self.t0[idx], dict(self.grid), dict(self.meta))
+                            self.t0[idx], self.arrive[idx], dict(self.grid), dict(self.meta))
 
     # ---- file -------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path, f=self.f, valid=self.valid, t=self.t, offsets=self.offsets, cell=self.cell,
-                            pos=self.pos, participant=self.participant, release=self.release, t0=self.t0,
+                            pos=self.pos, participant=self.participant, release=self.release, t0=self.t0, arrive=self.arrive,
                             grid=json.dumps(self.grid), meta=json.dumps(self.meta))
 
     @classmethod
     def load(cls, path: str | Path) -> "PlacementSet":
         with np.load(Path(path), allow_pickle=False) as z:
             return cls(z["f"], z["valid"], z["t"], z["offsets"], z["cell"], z["pos"], z["participant"],
-                       z["release"], z["t0"], json.loads(str(z["grid"])), json.loads(str(z["meta"])))
+                       z["release"], z["t0"], z["arrive"], json.loads(str(z["grid"])), json.loads(str(z["meta"])))
 
     # ---- split ------------------------------------------------------------------------------------
     def split_by_participant(self, seed: int = 0, val: float = 0.15, test: float = 0.2

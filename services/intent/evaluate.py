@@ -1,7 +1,8 @@
 """Evaluation of intent models on test participants, and the ablation table.
 
-Metrics, per trajectory at 25/50/75/100% of its frames (the frame index ceil(q T) - 1) and at the
-release frame: the euclidean distance in cells between the argmax cell and the true cell, top-1
+Metrics, per trajectory at 25/50/75/100% of the reach (frame t0 + round(q (arrive - t0)), where t0
+is the frame at which the hand starts moving and ``arrive`` the frame at which the cube touches the
+table) and at the release frame (the hand lets go, after a short dwell on the table): the euclidean distance in cells between the argmax cell and the true cell, top-1
 accuracy (argmax == true cell) and the rate within the planner's tolerance (|di| <= tol_x cells and
 |dj| <= tol_y cells). Reported for the raw map p and the weighted map p_bar.
 
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -64,9 +64,10 @@ def weighted_maps(maps: np.ndarray, history: int, decay: float) -> np.ndarray:
     return (out / history).astype(np.float32)
 
 
-def point_indices(T: int, release: int) -> list[int]:
-    idx = [max(0, math.ceil(q * T) - 1) for q in POINTS]
-    return idx + [int(min(max(release, 0), T - 1))]
+def point_indices(T: int, t0: int, arrive: int, release: int) -> list[int]:
+    """Frame indices of the evaluation points of one trajectory of T frames."""
+    idx = [t0 + int(round(q * (arrive - t0))) for q in POINTS] + [release]
+    return [int(min(max(k, 0), T - 1)) for k in idx]
 
 
 def argmax_cells(maps: np.ndarray) -> np.ndarray:
@@ -82,7 +83,7 @@ def score(maps: list[np.ndarray], ds: PlacementSet, tol_x: int = 1, tol_y: int =
     top1 = np.zeros_like(errs, dtype=bool)
     tol = np.zeros_like(errs, dtype=bool)
     for p, mp in enumerate(maps):
-        cells = argmax_cells(mp)[point_indices(len(mp), int(ds.release[p]))]
+        cells = argmax_cells(mp)[point_indices(len(mp), int(ds.t0[p]), int(ds.arrive[p]), int(ds.release[p]))]
         d = np.abs(cells - ds.cell[p][None])
         errs[p] = np.hypot(d[:, 0], d[:, 1])
         top1[p] = (d == 0).all(1)
@@ -136,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", default="var/intent", help="where generated datasets are cached")
     ap.add_argument("--split", choices=("test", "val", "train"), default="test")
     ap.add_argument("--ablations", action="store_true", help="also train and evaluate the ablations")
+    ap.add_argument("--extra", action="append", default=[], metavar="FILE=LABEL",
+                    help="also evaluate another checkpoint on the same test trajectories (repeatable)")
     ap.add_argument("--doc", type=Path, default=None, help="write the markdown report here")
     ap.add_argument("--json", type=Path, default=None, help="write the metrics as JSON here")
     ap.add_argument("--threads", type=int, default=1)
@@ -153,6 +156,12 @@ def main(argv: list[str] | None = None) -> int:
     rows = [(f"GRU, all features ({ckpt.arch}, shipped)", res["p"]), ("same, weighted p_bar", res["p_bar"])]
     results: dict[str, Any] = {"checkpoint": str(args.checkpoint or DEFAULT_CHECKPOINT), "split": args.split,
                                "main": res}
+    for item in args.extra:
+        path, _, label = item.partition("=")
+        other = Checkpoint.load(path)
+        r = evaluate_model(other.build(), other.normalizer, test, h, eps)
+        results[f"extra:{label or path}"] = r
+        rows.append((label or path, r["p"]))
     if args.ablations:
         base = train_mod.TrainConfig(**{k: v for k, v in ckpt.train.items() if k in train_mod.TrainConfig.__dataclass_fields__})
         for name, label, over in (("gesture", "GRU, gesture-only features", {"features": "gesture"}),
@@ -175,6 +184,21 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+NOTES = """## How to read it
+
+- Each ablation is trained with the shipped checkpoint's configuration, seed and participant split,
+  changing one thing: the input features (gesture = palm, elbow, shoulder and their velocities;
+  gaze = head position, head normal, gaze-table point psi and their velocities) or the encoder
+  (a 2-layer causal transformer in place of the GRU, same decoder).
+- The data are simulated (services/robot_sim/person.py through perception's truth-mode sensing), not
+  the paper's recordings; the figures say how well the model reads *our* simulated people. The
+  paper's 2.025 cells is the error of its last predictive action in live trials, not one of these
+  columns.
+- `p_bar` (what the planner reads) lags `p` by design (h maps with decay eps, and 1/h
+  normalisation), so it is a little worse at each point but steadier.
+"""
+
+
 def write_doc(path: Path, ckpt: Checkpoint, ds: PlacementSet, test: PlacementSet, table: str,
               results: dict[str, Any]) -> None:
     tr = ckpt.train
@@ -190,12 +214,26 @@ def write_doc(path: Path, ckpt: Checkpoint, ds: PlacementSet, test: PlacementSet
         f"{len(np.unique(ds.participant))} simulated participants, seed {ds.meta.get('seed', '?')}); "
         f"split by participant with seed {tr.get('split_seed', 0)}",
         f"- test split: {len(test)} trajectories of {len(np.unique(test.participant))} participants never seen in training",
-        f"- points: 25/50/75/100% of each recorded trajectory (frame ceil(qT)-1) and the release frame; "
+        f"- points: 25/50/75/100% of the reach (from the hand starting to move to the cube touching the table) "
+        f"and the release frame (after the dwell on the table); "
         f"weighted p_bar with h={tr.get('history', 10)}, eps={tr.get('decay', 0.1)}",
+        "",
+        "## Results",
         "",
         table,
         "",
+        "## Targets (issue 5, shipped checkpoint, raw p)",
+        "",
+        "| target | measured | met |",
+        "|---|---:|:---:|",
     ]
+    m = results["main"]["p"]
+    for text, value, ok in (
+            ("mean euclidean error at 50% <= 1.5 cells", f"{m['50%']['mean_err_cells']:.2f}", m["50%"]["mean_err_cells"] <= 1.5),
+            ("mean euclidean error at release <= 0.5 cell", f"{m['release']['mean_err_cells']:.2f}", m["release"]["mean_err_cells"] <= 0.5),
+            ("within tolerance at 75% >= 90%", f"{m['75%']['within_tol']:.0%}", m["75%"]["within_tol"] >= 0.9)):
+        lines.append(f"| {text} | {value} | {'yes' if ok else 'NO'} |")
+    lines += ["", NOTES]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))
 

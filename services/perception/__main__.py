@@ -1,10 +1,6 @@
-"""Entry point: `python -m services.perception` (a placeholder until the perception issue lands)."""
-from shared.service import PlaceholderService, main_for
-
-
-class PerceptionPlaceholder(PlaceholderService):
-    name = "perception"
-
+"""Entry point: `python -m services.perception [--config FILE] [--set perception.source=camera]`."""
+from services.perception.service import PerceptionService
+from shared.service import main_for
 
 if __name__ == "__main__":
-    main_for(PerceptionPlaceholder)
+    main_for(PerceptionService)

@@ -21,16 +21,21 @@ from shared.config import CameraKeypointConfig
 from shared.markers import MARKER_RADIUS, MARKER_RGBA
 from shared.schemas import CameraFrame
 
+_EPS3 = 1e-9 * np.eye(3)
 FACE_MARKERS = ("nose", "cheek_left", "cheek_right")
 BODY_MARKERS = ("palm", "elbow", "shoulder")
 
-#: head-frame positions (x forward = head normal, y to the person's left, z up) of the face markers
-#: used when no other face model is given: nose ahead of the cheeks, all at one height.
-DEFAULT_FACE_MODEL: dict[str, np.ndarray] = {
-    "nose": np.array([0.10, 0.0, 0.0]),
-    "cheek_left": np.array([0.06, 0.06, 0.0]),
-    "cheek_right": np.array([0.06, -0.06, 0.0]),
+#: the face model: head-frame positions (x forward = head normal, y to the person's left, z up, origin
+#: at the head centre) and radii of the face markers. These are the simulated person's
+#: (services/robot_sim builds the same geometry; tests/perception checks they agree); for a real
+#: person they are a per-person calibration passed to `MarkerKeypointDetector`.
+HEAD_RADIUS = 0.09
+FACE_MODEL: dict[str, np.ndarray] = {
+    "nose": np.array([HEAD_RADIUS, 0.0, 0.0]),
+    "cheek_left": np.array([0.6 * HEAD_RADIUS, 0.75 * HEAD_RADIUS, -0.02]),
+    "cheek_right": np.array([0.6 * HEAD_RADIUS, -0.75 * HEAD_RADIUS, -0.02]),
 }
+FACE_MARKER_RADIUS: dict[str, float] = {n: 0.8 * MARKER_RADIUS for n in FACE_MODEL}
 
 
 @dataclass
@@ -57,10 +62,11 @@ class MarkerKeypointDetector:
     """`detect(frame)` -> `Keypoints` in the world frame from one robot-base RGB-D frame."""
 
     def __init__(self, config: CameraKeypointConfig, face_model: dict[str, np.ndarray] | None = None,
-                 radius: float = MARKER_RADIUS) -> None:
+                 radius: float = MARKER_RADIUS, radii: dict[str, float] | None = None) -> None:
         self.config = config
         self.radius = radius
-        face_model = face_model or DEFAULT_FACE_MODEL
+        self.radii = dict(FACE_MARKER_RADIUS if radii is None else radii)
+        face_model = face_model or FACE_MODEL
         self.face_model = np.stack([np.asarray(face_model[n], dtype=float) for n in FACE_MARKERS])
         tol = config.color_tol
         self._ranges = {}
@@ -75,7 +81,11 @@ class MarkerKeypointDetector:
     def _find(self, frame: CameraFrame, name: str) -> MarkerHit | None:
         lo, hi = self._ranges[name]
         mask = cv2.inRange(frame.rgb, lo, hi)
-        n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        bx, by, bw, bh = cv2.boundingRect(mask)  # label only the region that has the colour at all
+        if bw == 0 or bh == 0:
+            return None
+        n, labels, stats, centroids = cv2.connectedComponentsWithStats(mask[by:by + bh, bx:bx + bw],
+                                                                       connectivity=8)
         if n < 2:
             return None
         best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
@@ -84,7 +94,7 @@ class MarkerKeypointDetector:
         w, h = stats[best, cv2.CC_STAT_WIDTH], stats[best, cv2.CC_STAT_HEIGHT]
         sub = labels[y0:y0 + h, x0:x0 + w] == best
         vs, us = np.nonzero(sub)
-        us, vs = us + x0, vs + y0
+        us, vs = us + x0 + bx, vs + y0 + by
         z = frame.depth[vs, us].astype(float)
         ok = np.isfinite(z) & (z > 0) & (z < self.config.max_depth_m)
         if ok.sum() < 3:
@@ -92,26 +102,55 @@ class MarkerKeypointDetector:
         us, vs, z = us[ok], vs[ok], z[ok]
         k = frame.K
         fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
-        u_c, v_c = centroids[best]
+        u_c, v_c = centroids[best] + (bx, by)
         # every pixel's surface point and its angle to the centroid ray
         rays = np.stack([(us - cx) / fx, (vs - cy) / fy, np.ones_like(z)], axis=1)
         pts = rays * z[:, None]
-        ell = np.linalg.norm(pts, axis=1)
+        ell = np.sqrt(np.einsum("ij,ij->i", pts, pts))
         d_c = np.array([(u_c - cx) / fx, (v_c - cy) / fy, 1.0])
         d_c /= np.linalg.norm(d_c)
         cos_t = np.clip((pts @ d_c) / ell, -1.0, 1.0)
-        disc = self.radius ** 2 - ell ** 2 * (1.0 - cos_t ** 2)
+        radius = self.radii.get(name, self.radius)
+        disc = radius ** 2 - ell ** 2 * (1.0 - cos_t ** 2)
         good = disc >= 0.0
         if good.sum() < 3:
             return None
         lam = float(np.median(ell[good] * cos_t[good] + np.sqrt(disc[good])))  # centre range
-        centre = lam * d_c
-        r_px = fx * self.radius / max(np.sqrt(max(lam ** 2 - self.radius ** 2, 1e-12)), 1e-6)
+        centre = self._refine(pts, lam * d_c, radius)
+        if centre is None:
+            return None
+        dist = float(np.linalg.norm(centre))
+        r_px = fx * radius / max(np.sqrt(max(dist ** 2 - radius ** 2, 1e-12)), 1e-6)
         visible = area / (np.pi * r_px ** 2)
         if visible < self.config.min_visible_frac:
-            return None  # partly hidden: its centroid would be biased, so it is not measured
+            return None  # mostly hidden: too little of it to measure
         world = frame.world_from_camera[:3, :3] @ centre + frame.world_from_camera[:3, 3]
         return MarkerHit(world=world, pixel=(float(u_c), float(v_c)), area=area, visible_frac=float(visible))
+
+    def _refine(self, pts: np.ndarray, c: np.ndarray, radius: float) -> np.ndarray | None:
+        """Known-radius sphere fit (Gauss-Newton on the inlier surface points), so a marker that is
+        partly hidden (by its own limb, a hand) is still measured at its centre, not its visible part."""
+        for _ in range(4):
+            diff = pts - c
+            dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+            res = dist - radius
+            inl = np.abs(res) < max(0.25 * radius, 0.003)
+            if inl.sum() < 4:
+                return None
+            jac = -diff[inl] / dist[inl, None]
+            jtj = jac.T @ jac + _EPS3
+            step = np.linalg.solve(jtj, -jac.T @ res[inl])
+            c = c + step
+            if np.linalg.norm(step) < 1e-5:
+                break
+        diff = pts - c
+        res = np.sqrt(np.einsum("ij,ij->i", diff, diff)) - radius
+        inl = np.abs(res) < max(0.25 * radius, 0.003)
+        if inl.sum() < 4 or float(np.sqrt(np.mean(res[inl] ** 2))) > self.config.max_fit_rms_m:
+            return None
+        if float(c @ c) <= float(np.median(np.einsum("ij,ij->i", pts[inl], pts[inl]))):
+            return None  # the centre must lie behind the seen surface
+        return c
 
     def head_pose(self, hits: dict[str, MarkerHit | None]) -> tuple[np.ndarray, np.ndarray] | None:
         """(head position, head rotation matrix) from the three face markers, or None."""

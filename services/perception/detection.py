@@ -1,12 +1,12 @@
 """Cube detection from the overhead RGB-D camera with OpenCV, debounced into detected/cleared events.
 
-Per frame (`find_resting_cubes`): pixels of the cube's hue and saturation (`CUBE_RGBA`, HSV, so
-shading does not matter) form blobs; each blob's pixels are deprojected to the world with the
-planar depth, K and `world_from_camera`. A blob is a *resting* cube when its pixels at the height of
-a resting cube's top (table_z + CUBE_SIZE) cover at least `area_min_frac` of a face (each pixel's
-footprint on the horizontal plane is computed exactly) and no more than 1.6 faces, and no foreign
-object (a hand, the palm marker, fingers) is within `hand_clear_m` of it below
-`hand_clear_height_m`. Its position is the centroid of the top-face points, at the cube's centre
+Per frame (`find_resting_cubes`): the pixels whose world height (planar depth, K and
+`world_from_camera`) is that of a resting cube's top (table_z + CUBE_SIZE) and whose colour is
+wood-like (the hue of `CUBE_RGBA`, moderately saturated; loose, since lighting shifts it) form
+blobs. A blob is a *resting* cube when it covers at least `area_min_frac` and at most 1.6 of a face
+(each pixel's footprint on the horizontal plane is computed exactly), fits within a face's corner
+radius, and no foreign object (a hand, the palm marker, fingers) is within `hand_clear_m` of it
+below `hand_clear_height_m`. Its position is the centroid of the top-face points, at the cube's centre
 height. A cube in a hand is either above the table, partly covered, or next to the hand, so it
 fails one of these tests.
 
@@ -41,6 +41,9 @@ def _hsv_of(rgba) -> np.ndarray:
     return cv2.cvtColor(px, cv2.COLOR_RGB2HSV)[0, 0].astype(int)
 
 
+_ZCOEF: dict[tuple, np.ndarray] = {}
+
+
 class _Deprojector:
     """World points of chosen pixels of a frame (rays cached per K and image size)."""
 
@@ -64,6 +67,20 @@ class _Deprojector:
         cos_phi = np.abs(ray_w[:, 2]) / norm  # incidence on a horizontal plane
         foot = z ** 2 / (self.fx * self.fy) * cos_theta / np.maximum(cos_phi, 1e-3)
         return pts, ok, foot
+
+    def world_z(self) -> np.ndarray:
+        """World height of every pixel (0 where the depth is 0 = no return)."""
+        key = (self.frame.depth.shape, self.frame.K.tobytes(), self.frame.world_from_camera.tobytes())
+        coef = _ZCOEF.get(key)
+        if coef is None:
+            h, w = self.frame.depth.shape
+            vv, uu = np.mgrid[0:h, 0:w]
+            rays = np.stack([(uu - self.cx) / self.fx, (vv - self.cy) / self.fy, np.ones((h, w))], axis=-1)
+            coef = (rays @ self.rot[2]).astype(np.float32)
+            if len(_ZCOEF) > 8:
+                _ZCOEF.clear()
+            _ZCOEF[key] = coef
+        return np.float32(self.trans[2]) + self.frame.depth * coef
 
     def project(self, p: np.ndarray) -> tuple[float, float, float] | None:
         c = self.rot.T @ (np.asarray(p, dtype=float) - self.trans)
@@ -97,23 +114,34 @@ class CubeFinder:
         self.last_rejects: list[str] = []
 
     def color_mask(self, rgb: np.ndarray) -> np.ndarray:
+        """Pixels of wood-like colour: the cube's hue, moderately saturated (not the grey table or
+        robot, not the saturated markers). Loose on purpose: lighting shifts the rendered colour;
+        the geometry tests below decide."""
+        cfg = self.config
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
-        tol = self.config.chroma_tol
-        dh = max(2, int(round(tol * 180)))
-        ds = max(6, int(round(tol * 255 * 2)))
-        lo = np.array([max(self.h - dh, 0), max(self.s - ds, 0), 30], dtype=np.uint8)
-        hi = np.array([min(self.h + dh, 179), min(self.s + ds, 255), 255], dtype=np.uint8)
-        return cv2.inRange(hsv, lo, hi)
+        dh = int(round(cfg.hue_tol_deg / 2))  # OpenCV hue is degrees / 2
+        lo_h, hi_h = self.h - dh, self.h + dh
+        lo = np.array([max(lo_h, 0), cfg.sat_range[0], cfg.min_value], dtype=np.uint8)
+        hi = np.array([min(hi_h, 179), cfg.sat_range[1], 255], dtype=np.uint8)
+        mask = cv2.inRange(hsv, lo, hi)
+        if lo_h < 0:  # the hue wraps around red
+            mask |= cv2.inRange(hsv, np.array([180 + lo_h, lo[1], lo[2]], np.uint8), np.array([179, hi[1], 255], np.uint8))
+        return mask
+
+    def top_mask(self, frame: CameraFrame, dp: "_Deprojector") -> np.ndarray:
+        """Pixels whose world height is that of a resting cube's top face."""
+        z = dp.world_z()
+        top_z = self.table_z + self.size
+        return ((np.abs(z - top_z) < self.config.height_tol_m) & (frame.depth > 0)).astype(np.uint8) * 255
 
     def find_resting_cubes(self, frame: CameraFrame) -> list[CubeSighting]:
         cfg = self.config
         self.last_rejects = []
-        mask = self.color_mask(frame.rgb)
+        dp = _Deprojector(frame)
+        mask = cv2.bitwise_and(self.color_mask(frame.rgb), self.top_mask(frame, dp))
         n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         if n < 2:
             return []
-        dp = _Deprojector(frame)
-        top_z = self.table_z + self.size
         out = []
         for lab in range(1, n):
             if stats[lab, cv2.CC_STAT_AREA] < 4:
@@ -122,7 +150,7 @@ class CubeFinder:
             w, h = stats[lab, cv2.CC_STAT_WIDTH], stats[lab, cv2.CC_STAT_HEIGHT]
             vs, us = np.nonzero(labels[y0:y0 + h, x0:x0 + w] == lab)
             pts, ok, foot = dp.world(us + x0, vs + y0)
-            top = ok & (np.abs(pts[:, 2] - top_z) < cfg.height_tol_m)
+            top = ok
             frac = float(foot[top].sum()) / self.size ** 2
             if frac < cfg.area_min_frac:
                 self.last_rejects.append(f"top area {frac:.2f} of a face")
@@ -131,6 +159,10 @@ class CubeFinder:
                 self.last_rejects.append(f"top area {frac:.2f} faces: not a cube")
                 continue
             xy = (pts[top, :2] * foot[top, None]).sum(axis=0) / foot[top].sum()
+            extent = float(np.max(np.hypot(pts[top, 0] - xy[0], pts[top, 1] - xy[1])))
+            if extent > 0.75 * self.size + 0.004:  # farther than a face's corner: not a square face
+                self.last_rejects.append(f"top extent {extent:.3f} m: not a cube face")
+                continue
             pos = np.array([xy[0], xy[1], self.table_z + 0.5 * self.size])
             if self._something_near(dp, pos):
                 self.last_rejects.append("a foreign object is near")

@@ -1,10 +1,6 @@
-"""Entry point: `python -m services.planner` (a placeholder until the planner issue lands)."""
-from shared.service import PlaceholderService, main_for
-
-
-class PlannerPlaceholder(PlaceholderService):
-    name = "planner"
-
+"""Entry point: `python -m services.planner` (see services/planner/README.md)."""
+from services.planner.service import PlannerService
+from shared.service import main_for
 
 if __name__ == "__main__":
-    main_for(PlannerPlaceholder)
+    main_for(PlannerService)

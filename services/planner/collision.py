@@ -12,9 +12,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.planner.kinematics import LOWER, SPHERES, UPPER, sphere_centres
+from services.planner.kinematics import LOWER, SPHERES, UPPER, sphere_xyz
 from shared.markers import CUBE_SIZE
 from shared.schemas import HumanSkeleton
+
+
+#: clearance a path must keep at every checked sample: between samples ``resolution`` rad apart the
+#: clearance can dip by about a millimetre, so 5 mm at the samples means no contact in between
+VALID_CLEARANCE = 0.005
 
 
 @dataclass(frozen=True)
@@ -49,42 +54,53 @@ class World:
 
     # ---- distances ---------------------------------------------------------------------------
     def sphere_clearance(self, centres: np.ndarray) -> np.ndarray:
-        """Signed clearance (..., S) of every arm sphere to its nearest obstacle."""
+        """Signed clearance (..., S) of arm spheres with world centres (..., S, 3) to the nearest obstacle."""
+        xyz = np.moveaxis(np.asarray(centres, float), -1, 0)
+        return self._clearance_xyz(xyz.reshape(3, -1, xyz.shape[-1])).reshape(centres.shape[:-1])
+
+    def sphere_clearance_q(self, q: np.ndarray) -> np.ndarray:
+        """Signed clearance (..., S) of every arm sphere at configurations q (..., 7)."""
+        q = np.asarray(q, float)
+        d = self._clearance_xyz(sphere_xyz(q.reshape(-1, q.shape[-1])))
+        return d.reshape(q.shape[:-1] + (d.shape[-1],))
+
+    def _clearance_xyz(self, xyz: np.ndarray) -> np.ndarray:
+        """Clearance (B, S) from centres in structure-of-arrays form (3, B, S)."""
+        x, y, z = xyz[0], xyz[1], xyz[2]
         r = SPHERES.radius
-        d = centres[..., 2] - r - self.table_z - self.table_margin
-        d = np.where(SPHERES.on_base, np.inf, d)  # the base link is mounted on the table
-        if len(self.capsules):
-            a, b = self.capsules[:, 0], self.capsules[:, 1]  # (C, 3)
+        d = np.where(SPHERES.on_base, np.inf, z - r - self.table_z - self.table_margin)
+        best = np.full(x.shape, np.inf)
+        for (a, b), rc in zip(self.capsules, self.capsule_r):
             ab = b - a
-            denom = np.maximum(np.einsum("ci,ci->c", ab, ab), 1e-12)
-            ap = centres[..., None, :] - a  # (..., S, C, 3)
-            t = np.clip(np.einsum("...ci,ci->...c", ap, ab) / denom, 0.0, 1.0)
-            diff = ap - t[..., None] * ab
-            dc = np.sqrt(np.einsum("...i,...i->...", diff, diff)) - self.capsule_r - r[:, None]
-            d = np.minimum(d, dc.min(axis=-1))
-        if len(self.spheres):
-            diff = centres[..., None, :] - self.spheres
-            ds = np.sqrt(np.einsum("...i,...i->...", diff, diff)) - self.sphere_r - r[:, None]
-            d = np.minimum(d, ds.min(axis=-1))
-        return d
+            ax, ay, az = x - a[0], y - a[1], z - a[2]
+            t = np.clip((ax * ab[0] + ay * ab[1] + az * ab[2]) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+            ax -= t * ab[0]
+            ay -= t * ab[1]
+            az -= t * ab[2]
+            best = np.minimum(best, np.sqrt(ax * ax + ay * ay + az * az) - rc)
+        for c, rc in zip(self.spheres, self.sphere_r):
+            ax, ay, az = x - c[0], y - c[1], z - c[2]
+            best = np.minimum(best, np.sqrt(ax * ax + ay * ay + az * az) - rc)
+        return np.minimum(d, best - r)
 
     def clearance(self, q: np.ndarray) -> np.ndarray:
         """Minimum signed clearance per configuration (...,)."""
-        return self.sphere_clearance(sphere_centres(q)).min(axis=-1)
+        return self.sphere_clearance_q(q).min(axis=-1)
 
-    def is_valid(self, q: np.ndarray) -> bool:
+    def is_valid(self, q: np.ndarray, min_clearance: float = VALID_CLEARANCE) -> bool:
         q = np.asarray(q, float)
-        return bool(np.all(q >= LOWER) and np.all(q <= UPPER) and self.clearance(q) >= 0.0)
+        return bool(np.all(q >= LOWER) and np.all(q <= UPPER) and self.clearance(q) >= min_clearance)
 
     def path_clearance(self, path: np.ndarray, resolution: float = 0.02) -> float:
         """Minimum clearance along a joint path, checked every ``resolution`` rad of the largest joint step."""
         return float(self.clearance(densify(path, resolution)).min())
 
-    def path_valid(self, path: np.ndarray, resolution: float = 0.02) -> bool:
+    def path_valid(self, path: np.ndarray, resolution: float = 0.02, min_clearance: float = VALID_CLEARANCE) -> bool:
+        """Within limits and at least ``min_clearance`` from every (inflated) obstacle, checked densely."""
         path = np.asarray(path, float)
         if np.any(path < LOWER - 1e-9) or np.any(path > UPPER + 1e-9):
             return False
-        return self.path_clearance(path, resolution) >= 0.0
+        return self.path_clearance(path, resolution) >= min_clearance
 
 
 def densify(path: np.ndarray, resolution: float) -> np.ndarray:

@@ -43,7 +43,7 @@ def link_frames(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Rs, ps = [], []
     for i in range(DOF):
         # parent -> body offset, then the joint's rotation about the body's +z
-        p = p + np.einsum("...ij,j->...i", R, _POS[i])
+        p = p + R @ _POS[i]
         Rb = R @ _ROT[i]
         ci, si = c[..., i, None], s[..., i, None]
         col0 = Rb[..., :, 0] * ci + Rb[..., :, 1] * si
@@ -101,18 +101,66 @@ def build_sphere_model(spacing: float = 1.0) -> SphereModel:
 
 
 SPHERES = build_sphere_model()
+_FRAME_GROUPS = [(k, np.flatnonzero(SPHERES.frame == k)) for k in range(DOF + 1)]
+_ORDER = np.concatenate([idx for _, idx in _FRAME_GROUPS])
+_UNORDER = np.argsort(_ORDER)
 
 
 def sphere_centres(q: np.ndarray, model: SphereModel = SPHERES) -> np.ndarray:
     """World centres of the arm's collision spheres: (..., S, 3)."""
     Rs, ps = link_frames(q)
-    Rf = Rs[..., -1, :, :] @ _FLANGE_ROT
-    pf = ps[..., -1, :] + np.einsum("...ij,j->...i", Rs[..., -1, :, :], _FLANGE_POS)
-    R_all = np.concatenate([Rs, Rf[..., None, :, :]], axis=-3)  # (..., 8, 3, 3)
-    p_all = np.concatenate([ps, pf[..., None, :]], axis=-2)
-    Rk = R_all[..., model.frame, :, :]
-    pk = p_all[..., model.frame, :]
-    return pk + np.einsum("...sij,sj->...si", Rk, model.local)
+    R6 = Rs[..., -1, :, :]
+    Rf = R6 @ _FLANGE_ROT
+    pf = ps[..., -1, :] + R6 @ _FLANGE_POS
+    groups = [(k, np.flatnonzero(model.frame == k)) for k in range(DOF + 1)] if model is not SPHERES \
+        else _FRAME_GROUPS
+    parts = []
+    for k, idx in groups:
+        if len(idx) == 0:
+            continue
+        R, p = (Rs[..., k, :, :], ps[..., k, :]) if k < DOF else (Rf, pf)
+        # (..., 3, 3) @ (3, s) -> (..., 3, s) -> (..., s, 3)
+        parts.append(np.swapaxes(R @ model.local[idx].T, -1, -2) + p[..., None, :])
+    out = np.concatenate(parts, axis=-2)
+    order = np.concatenate([idx for _, idx in groups])
+    return out[..., np.argsort(order), :] if not np.all(order[:-1] <= order[1:]) else out
+
+
+def _frames_soa(q: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Link frames in structure-of-arrays form for q (B, 7): per link R (3, 3, B) and p (3, B).
+
+    NumPy is several times faster on (3, B) rows than on (B, 3) rows; STOMP's cost lives here.
+    """
+    c, s = np.cos(q.T), np.sin(q.T)  # (7, B)
+    B = q.shape[0]
+    R = np.broadcast_to(np.eye(3)[:, :, None], (3, 3, B))
+    p = np.zeros((3, B))
+    Rs, ps = [], []
+    for i in range(DOF):
+        p = p + np.einsum("ijb,j->ib", R, _POS[i])
+        Rb = np.einsum("ijb,jk->ikb", R, _ROT[i])
+        col0 = Rb[:, 0] * c[i] + Rb[:, 1] * s[i]
+        col1 = Rb[:, 1] * c[i] - Rb[:, 0] * s[i]
+        R = np.stack([col0, col1, Rb[:, 2]], axis=1)
+        Rs.append(R)
+        ps.append(p)
+    R6 = Rs[-1]
+    Rs.append(np.einsum("ijb,jk->ikb", R6, _FLANGE_ROT))
+    ps.append(ps[-1] + np.einsum("ijb,j->ib", R6, _FLANGE_POS))
+    return Rs, ps
+
+
+def sphere_xyz(q: np.ndarray, model: SphereModel = SPHERES) -> np.ndarray:
+    """Sphere centres in structure-of-arrays form: (3, B, S) for q (B, 7) (fast path for costs)."""
+    Rs, ps = _frames_soa(q)
+    parts = []
+    for k in range(DOF + 1):
+        idx = np.flatnonzero(model.frame == k) if model is not SPHERES else _FRAME_GROUPS[k][1]
+        if len(idx):
+            parts.append(np.tensordot(Rs[k], model.local[idx], axes=([1], [1])) + ps[k][:, :, None])
+    out = np.concatenate(parts, axis=-1)
+    order = np.concatenate([np.flatnonzero(model.frame == k) for k in range(DOF + 1)])
+    return out if np.all(order == np.arange(len(order))) else out[..., np.argsort(order)]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from services.planner.collision import World
-from services.planner.kinematics import LOWER, UPPER, SPHERES, sphere_centres
+from services.planner.collision import VALID_CLEARANCE, World
+from services.planner.kinematics import LOWER, UPPER
 from shared import arm
 
 
@@ -125,7 +125,7 @@ class Stomp:
         cfg = self.cfg
         mids = 0.5 * (paths[:, 1:] + paths[:, :-1])
         pts = np.concatenate([paths, mids], axis=1)  # (B, 2N-1, 7)
-        d = world.sphere_clearance(sphere_centres(pts))  # (B, 2N-1, S)
+        d = world.sphere_clearance_q(pts)  # (B, 2N-1, S)
         pc = np.maximum(0.0, cfg.clearance_buffer - d).sum(axis=-1) / cfg.clearance_buffer
         pc = pc + 10.0 * (d < 0).sum(axis=-1)  # being in contact costs more than being close
         n = paths.shape[1]
@@ -159,7 +159,7 @@ class Stomp:
         cost, clear = self._costs(world, theta[None], ctrl_norm)
         cur_cost, cur_clear = float(cost.sum()), float(clear[0])
         history = [cur_cost]
-        seed_valid = cur_clear >= 0 and world.path_valid(theta, cfg.check_resolution)
+        seed_valid = cur_clear >= VALID_CLEARANCE and world.path_valid(theta, cfg.check_resolution)
         if seed_valid:
             return self._result(theta, cfg, duration, True, 0, True, cur_cost, world, start, history)
 
@@ -194,7 +194,7 @@ class Stomp:
             # keep the best rollouts of this iteration for the next one
             order = np.argsort(all_costs.sum(axis=1))[:cfg.reuse]
             reuse_paths, reuse_costs = all_paths[order], all_costs[order]
-            if cur_clear >= 0 and valid_after is None and world.path_valid(theta, cfg.check_resolution):
+            if cur_clear >= VALID_CLEARANCE and valid_after is None and world.path_valid(theta, cfg.check_resolution):
                 valid_after = it
             if valid_after is not None and it - valid_after >= cfg.extra_iterations:
                 break

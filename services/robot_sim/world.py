@@ -102,7 +102,8 @@ def layout_for(settings: Settings) -> Layout:
         table_y=(g.y_center - half_w - 0.25, g.y_center + half_w + 0.25),
         table_z=g.table_z,
         seat_x=seat_x,
-        base_cam_pos=(-0.05, g.y_center, g.table_z + 0.75),
+        # on the robot's base column, beside the arm, so the arm at ready does not block the view
+        base_cam_pos=(0.05, g.y_center - half_w - 0.05, g.table_z + 0.60),
         base_cam_target=(seat_x, g.y_center, g.table_z + 0.30),
         overhead_pos=(cx, g.y_center, g.table_z + height),
         overhead_fovy=float(min(fovy, 120.0)),
@@ -180,6 +181,7 @@ def build_spec(settings: Settings) -> mujoco.MjSpec:
     lay = layout_for(settings)
     spec = mujoco.MjSpec()
     spec.modelname = "handover_workcell"
+    spec.compiler.degree = False  # every angle here is in radians
     spec.option.timestep = settings.sim.timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
@@ -194,7 +196,7 @@ def build_spec(settings: Settings) -> mujoco.MjSpec:
     _mat(spec, "grid", (0.33, 0.33, 0.36, 1.0), specular=0.0)
     _mat(spec, "floor", (0.55, 0.55, 0.5, 1.0), specular=0.0)
     _mat(spec, "cube", markers.CUBE_RGBA, emission=0.3, specular=0.0)
-    _mat(spec, "robot", (0.55, 0.12, 0.12, 1.0))
+    _mat(spec, "robot", (0.62, 0.62, 0.64, 1.0))  # grey, not Sawyer red: keeps clear of the marker hues
     _mat(spec, "robot_dark", (0.15, 0.15, 0.15, 1.0))
     _mat(spec, "gripper", (0.3, 0.3, 0.32, 1.0))
     _mat(spec, "skin", (0.80, 0.66, 0.56, 1.0), specular=0.0)
@@ -300,7 +302,7 @@ def build_spec(settings: Settings) -> mujoco.MjSpec:
     # ---- cameras ----
     cam = wb.add_camera(name="base", pos=list(lay.base_cam_pos),
                         quat=list(look_at_quat(lay.base_cam_pos, lay.base_cam_target)))
-    cam.fovy = 58.0
+    cam.fovy = 60.0
     over = wb.add_camera(name="overhead", pos=list(lay.overhead_pos),
                          quat=list(look_at_quat(lay.overhead_pos, (lay.overhead_pos[0], lay.overhead_pos[1], 0.0))))
     over.fovy = lay.overhead_fovy
@@ -358,6 +360,7 @@ def _build_person(spec: mujoco.MjSpec, lay: Layout) -> None:
 
     torso = mocap("torso")  # frame: origin at the hip centre, z up the spine, x forward (towards -world x)
     _geom(torso, name="torso", type=BOX, size=[0.10, 0.17, 0.26], pos=[0, 0, 0.26], material="cloth", **no)
+    _geom(torso, name="neck", type=CAPSULE, fromto=[0, 0, 0.50, 0, 0, 0.68], size=[0.045, 0, 0], material="skin", **no)
     head = mocap("head")  # frame: origin at the head centre, +x the head normal
     _geom(head, name="head", type=SPHERE, size=[HEAD_RADIUS, 0, 0], material="skin", **no)
     r = markers.MARKER_RADIUS

@@ -158,3 +158,9 @@ def test_another_tool_can_publish_a_skeleton_with_plain_lists():
                          "head_pos": [0, 0, 1], "head_quat": [1, 0, 0, 0], "holding": True, "side": "left"})
     msg = schemas.HumanSkeleton.decode(raw)
     assert msg.palm.dtype == np.float64 and msg.side == "left"
+
+
+def test_the_user_facing_schema_reference_is_up_to_date():
+    from shared.schema_docs import main
+
+    assert main(["--check"]) == 0, "run: python -m shared.schema_docs"

@@ -47,7 +47,8 @@ def synthetic_set(n: int = 5, m: int = 10, participants: int = 10, per_participa
             valid = rng.random(f.shape) > dropout
             f[~valid] = np.nan
             trajs.append({"f": f, "valid": valid, "t": np.arange(T) * dt, "cell": (i, j), "pos": target,
-                          "participant": person, "release": T - 3, "t0": 0})
+                          "participant": person, "release": T - 2, "t0": 0,
+                          "arrive": T - 3})
     return PlacementSet.from_trajectories(
         trajs, {"n": n, "m": m, "cell": cell, "x0": x0, "y_center": 0.0},
         {"feature_names": NAMES, "layout": 1, "seed": seed, "generator": "tests.synthetic"})

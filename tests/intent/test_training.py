@@ -107,17 +107,18 @@ def test_scores_match_hand_made_predictions():
     # two trajectories of 8 frames on a 5x10 grid, true cells (2, 3) and (0, 0)
     ds = PlacementSet.from_trajectories(
         [{"f": np.zeros((8, 1)), "valid": np.ones((8, 1), bool), "t": np.arange(8) / 30, "cell": c,
-          "pos": (0, 0, 0), "participant": k, "release": 6} for k, c in enumerate([(2, 3), (0, 0)])],
+          "pos": (0, 0, 0), "participant": k, "t0": 1, "arrive": 5, "release": 6} for k, c in enumerate([(2, 3), (0, 0)])],
         {"n": 5, "m": 10})
     maps = [np.zeros((8, 5, 10)), np.zeros((8, 5, 10))]
     maps[0][:, 2, 3] = 1  # always right
     maps[1][:, 1, 2] = 1  # off by (1, 2): sqrt(5), but within tolerance
-    maps[1][7, 4, 0] = 2  # at 100 %: off by (4, 0)
+    maps[1][5, 4, 0] = 2  # at 100 % of the reach (frame 5): off by (4, 0)
     s = score(maps, ds)
     assert s["50%"]["mean_err_cells"] == pytest.approx(np.sqrt(5) / 2)
     assert s["50%"]["top1"] == 0.5 and s["50%"]["within_tol"] == 1.0
     assert s["100%"]["mean_err_cells"] == pytest.approx(2.0) and s["100%"]["within_tol"] == 0.5
-    assert point_indices(8, 6) == [1, 3, 5, 7, 6]
+    assert point_indices(8, 1, 5, 6) == [2, 3, 4, 5, 6]
+    assert s["release"]["mean_err_cells"] == pytest.approx(np.sqrt(5) / 2)
     assert set(POINT_NAMES) <= set(s)
     assert "| a |" in markdown_tables([("a", s)])
 

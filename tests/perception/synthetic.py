@@ -14,48 +14,56 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
+from services.perception.camera import (BODY_MARKERS, FACE_MARKER_RADIUS, FACE_MARKERS,  # noqa: E402
+                                        FACE_MODEL, HEAD_RADIUS)
 from shared.markers import CUBE_RGBA, CUBE_SIZE, MARKER_RADIUS, MARKER_RGBA, TABLE_RGBA  # noqa: E402
 from shared.schemas import CameraFrame  # noqa: E402
 
-SKIN_RGBA = (0.85, 0.70, 0.60, 1.0)
+SKIN_RGBA = (0.80, 0.66, 0.56, 1.0)
 
 
 def _rgba(c) -> str:
     return " ".join(f"{x:.4f}" for x in c)
 
 
-def scene_xml(table_z: float = 0.0, fovy: float = 60.0, overhead_fovy: float = 55.0) -> str:
-    markers = "\n".join(
-        f'<body name="m_{n}" mocap="true" pos="0 0 -5"><geom type="sphere" size="{MARKER_RADIUS}" '
-        f'rgba="{_rgba(c)}" material="flat_{n}" contype="0" conaffinity="0"/></body>'
-        for n, c in MARKER_RGBA.items())
+def scene_xml(table_z: float = 0.0, fovy: float = 58.0, overhead_fovy: float = 55.0) -> str:
     mats = "\n".join(f'<material name="flat_{n}" emission="1" specular="0" shininess="0" '
                      f'rgba="{_rgba(c)}"/>' for n, c in MARKER_RGBA.items())
+    no = 'contype="0" conaffinity="0"'
+    body_markers = "\n".join(
+        f'<body name="m_{n}" mocap="true" pos="0 0 -5"><geom type="sphere" size="{MARKER_RADIUS}" '
+        f'material="flat_{n}" {no}/></body>' for n in BODY_MARKERS)
+    face = "\n".join(
+        f'<geom name="g_{n}" type="sphere" size="{FACE_MARKER_RADIUS[n]}" pos="{_rgba(FACE_MODEL[n])}" '
+        f'material="flat_{n}" {no}/>' for n in FACE_MARKERS)
     return f"""
 <mujoco>
   <visual><global offwidth="640" offheight="480"/><quality shadowsize="0"/>
     <map znear="0.01" zfar="20"/></visual>
   <asset>{mats}
-    <material name="wood" rgba="{_rgba(CUBE_RGBA)}" specular="0"/>
+    <material name="wood" rgba="{_rgba(CUBE_RGBA)}" specular="0" emission="0.3"/>
+    <material name="skin" rgba="{_rgba(SKIN_RGBA)}" specular="0"/>
   </asset>
   <worldbody>
     <light pos="0.8 0 2.5" dir="0 0 -1" directional="true" castshadow="false"/>
     <geom name="table" type="box" pos="0.65 0 {table_z - 0.02}" size="0.45 0.7 0.02"
-          rgba="{_rgba(TABLE_RGBA)}" contype="0" conaffinity="0"/>
+          rgba="{_rgba(TABLE_RGBA)}" {no}/>
     <body name="cube" mocap="true" pos="0 0 -5">
-      <geom type="box" size="{CUBE_SIZE / 2} {CUBE_SIZE / 2} {CUBE_SIZE / 2}" material="wood"
-            contype="0" conaffinity="0"/>
+      <geom type="box" size="{CUBE_SIZE / 2} {CUBE_SIZE / 2} {CUBE_SIZE / 2}" material="wood" {no}/>
     </body>
     <body name="hand" mocap="true" pos="0 0 -5">
-      <geom type="capsule" fromto="0 0 0 0.12 0 0.04" size="0.03" rgba="{_rgba(SKIN_RGBA)}"
-            contype="0" conaffinity="0"/>
+      <geom type="box" size="0.045 0.04 0.01" material="skin" {no}/>
+    </body>
+    <body name="head" mocap="true" pos="0 0 -5">
+      <geom type="sphere" size="{HEAD_RADIUS}" material="skin" {no}/>
+      {face}
     </body>
     <body name="occluder" mocap="true" pos="0 0 -5">
-      <geom type="box" size="0.005 0.05 0.05" rgba="0.4 0.4 0.4 1" contype="0" conaffinity="0"/>
+      <geom type="box" size="0.005 0.05 0.05" rgba="0.4 0.4 0.4 1" {no}/>
     </body>
-    {markers}
-    <camera name="base" mode="fixed" pos="0.05 0 {table_z + 0.35}" xyaxes="0 -1 0 0.2 0 1" fovy="{fovy}"/>
-    <camera name="overhead" mode="fixed" pos="0.65 0 {table_z + 1.3}" xyaxes="0 -1 0 1 0 0"
+    {body_markers}
+    <camera name="base" mode="fixed" pos="-0.05 0 {table_z + 0.75}" xyaxes="0 -1 0 0.35 0 1" fovy="{fovy}"/>
+    <camera name="overhead" mode="fixed" pos="0.65 0 {table_z + 1.2}" xyaxes="0 -1 0 1 0 0"
             fovy="{overhead_fovy}"/>
   </worldbody>
 </mujoco>"""

@@ -1,0 +1,178 @@
+"""Placement dataset generator: simulated participants recorded through perception's truth path.
+
+For each placement, the simulated person (services/robot_sim/person.py, the same kinematic model the
+simulator runs) places a cube on a cell; its skeleton at ``rates.skeleton_hz`` (30 Hz) goes through
+perception's truth-mode core (`PerceptionCore.on_skeleton`: the sensing model with keypoint noise,
+head-pose noise, dropouts, lost frames, swaps and latency, then the feature extractor), exactly the
+frames the intent service would receive. Nothing here re-implements the person or the
+features.
+
+One recorded trajectory runs from the placement request (the first frame carrying the new
+``placement_id``, where the intent service resets its state) to ``tail_s`` after the release; the
+perception path is warmed up for ``warmup_s`` before it so velocities are valid from the first frame,
+as they are in the running system. Stored per trajectory (services/intent/data.py): the frames, the
+true cell and cube position, the participant, and the frame indices of the hand's motion start
+(``t0``), the cube touching the table (``arrive``, in ``meta``) and the release.
+
+Datasets (deterministic from their seed):
+
+- ``default``: 76 trajectories by 15 participants (the paper recorded 76), cells uniform on the grid;
+- ``large``: 600 trajectories by 60 participants.
+
+Command: ``python -m services.intent.dataset --name large --out var/intent/large.npz``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from services.intent.data import PlacementSet
+from shared.config import Settings
+from shared.schemas import HumanSkeleton
+
+GENERATOR_VERSION = 1
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    participants: int
+    placements: int  # total; spread as evenly as possible over the participants
+    seed: int
+
+
+DATASETS = {
+    "default": DatasetSpec(participants=15, placements=76, seed=2022),
+    "large": DatasetSpec(participants=60, placements=600, seed=2023),
+    "tiny": DatasetSpec(participants=4, placements=12, seed=7),  # for tests
+}
+
+
+def _skeleton(pose: Any, t: float, side: str, placement_id: int) -> HumanSkeleton:
+    return HumanSkeleton(t=t, palm=pose.palm, elbow=pose.elbow, shoulder=pose.shoulder, head_pos=pose.head_pos,
+                         head_quat=pose.head_quat, holding=bool(pose.holding), side=side,
+                         placement_id=placement_id)
+
+
+def record_placement(settings: Settings, participant_seed: int, placement_seed: int, cell: tuple[int, int],
+                     sensing_seed: int, t_request: float = 10.0, warmup_s: float = 0.5,
+                     tail_s: float = 0.4, perception: Any = None) -> dict[str, Any]:
+    """One placement of one participant, as the feature frames the intent service would receive."""
+    from services.perception.pipeline import PerceptionCore
+    from services.robot_sim.person import Person
+    from services.robot_sim.world import layout_for
+
+    person = Person(settings.grid, layout_for(settings), participant_seed)
+    plan = person.plan(cell, t_request, placement_seed)
+    if perception is None:
+        perception = PerceptionCore(settings)
+    perception.reset(seed=sensing_seed)
+    dt = 1.0 / settings.rates.skeleton_hz
+    placement_id = 1 + placement_seed
+    f, valid, ts = [], [], []
+    k0 = int(np.ceil((t_request - warmup_s) / dt))
+    k_end = int(np.floor((plan.t_release + tail_s) / dt))
+    for k in range(k0, k_end + 1):
+        t = k * dt
+        recording = t >= t_request - 1e-9
+        sk = _skeleton(person.pose(t), t, person.style.side, placement_id if recording else placement_id - 1)
+        feat = perception.on_skeleton(sk)
+        if feat is None:
+            continue  # a lost frame: perception publishes nothing for it
+        if recording:
+            f.append(feat.f)
+            valid.append(feat.valid)
+            ts.append(feat.t)
+    ts_arr = np.asarray(ts)
+
+    def first_at(t_event: float) -> int:
+        return int(min(np.searchsorted(ts_arr, t_event - 1e-9), len(ts_arr) - 1))
+
+    return {"f": np.stack(f), "valid": np.stack(valid), "t": ts_arr - t_request, "cell": plan.cell,
+            "pos": plan.cube_pos, "participant": participant_seed, "release": first_at(plan.t_release),
+            "t0": first_at(plan.t_start), "arrive": first_at(plan.t_arrive),
+            "summary": {**plan.summary(), "t_request": t_request, "participant": participant_seed,
+                        "placement_seed": placement_seed}}
+
+
+def generate(spec: DatasetSpec, settings: Settings | None = None, progress: bool = True) -> PlacementSet:
+    """Record a whole dataset; the same spec and settings give the same file content."""
+    settings = settings or Settings()
+    g = settings.grid
+    rng = np.random.default_rng([spec.seed, 0x1D5])
+    per = [spec.placements // spec.participants + (1 if k < spec.placements % spec.participants else 0)
+           for k in range(spec.participants)]
+    from services.perception.pipeline import PerceptionCore
+
+    perception = PerceptionCore(settings.model_copy(
+        update={"perception": settings.perception.model_copy(update={"source": "truth"})}))
+    trajs = []
+    bar = tqdm(total=spec.placements, desc="recording placements", disable=not progress, file=sys.stderr, leave=False)
+    for k, count in enumerate(per):
+        participant = spec.seed * 1000 + k
+        for j in range(count):
+            cell = (int(rng.integers(g.n)), int(rng.integers(g.m)))
+            tr = record_placement(settings, participant, placement_seed=j, cell=cell,
+                                  sensing_seed=int(rng.integers(2**31)), t_request=float(rng.uniform(5.0, 60.0)),
+                                  perception=perception)
+            trajs.append(tr)
+            bar.update(1)
+    bar.close()
+    from services.perception.features import FEATURE_NAMES, LAYOUT_VERSION
+
+    meta = {
+        "generator": "services.intent.dataset", "version": GENERATOR_VERSION, "seed": spec.seed,
+        "participants": spec.participants, "layout": LAYOUT_VERSION, "feature_names": list(FEATURE_NAMES),
+        "skeleton_hz": settings.rates.skeleton_hz, "sensing": settings.perception.sensing.model_dump(),
+        "plans": [tr["summary"] for tr in trajs],
+    }
+    grid = {"n": g.n, "m": g.m, "cell": g.cell, "x0": g.x0, "y_center": g.y_center, "table_z": g.table_z}
+    return PlacementSet.from_trajectories(trajs, grid, meta)
+
+
+def load_or_generate(name: str, settings: Settings | None = None, cache_dir: Path = Path("var/intent"),
+                     progress: bool = True) -> PlacementSet:
+    """The named dataset from its cache file, generated (and cached) when missing or stale."""
+    settings = settings or Settings()
+    if name not in DATASETS:
+        raise ValueError(f"unknown dataset {name!r}; one of {sorted(DATASETS)}")
+    g = settings.grid
+    path = Path(cache_dir) / f"{name}_{g.n}x{g.m}.npz"
+    if path.is_file():
+        ds = PlacementSet.load(path)
+        if ds.meta.get("version") == GENERATOR_VERSION and ds.shape == (g.n, g.m):
+            return ds
+    ds = generate(DATASETS[name], settings, progress)
+    ds.save(path)
+    return ds
+
+
+def main(argv: list[str] | None = None) -> int:
+    from shared.config import add_config_arguments, settings_from_args
+
+    ap = argparse.ArgumentParser(description="record a placement dataset through perception's truth path")
+    ap.add_argument("--name", choices=sorted(DATASETS), default="default")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--seed", type=int, default=None, help="override the dataset's seed")
+    add_config_arguments(ap)
+    args = ap.parse_args(argv)
+    settings = settings_from_args(args)
+    spec = DATASETS[args.name]
+    if args.seed is not None:
+        spec = DatasetSpec(spec.participants, spec.placements, args.seed)
+    t0 = time.perf_counter()
+    ds = generate(spec, settings)
+    ds.save(args.out)
+    print(f"wrote {args.out}: {len(ds)} trajectories, {len(np.unique(ds.participant))} participants, "
+          f"{len(ds.f)} frames, {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,117 @@
+"""One motion = STOMP first, the OMPL fallback when STOMP finds no collision-free trajectory.
+
+`MotionPlanner.plan` returns a uniformly timed joint path (relative times) and how it was found;
+`build_world` turns the latest skeleton and the cubes on the table into the collision `World`;
+`sample` evaluates a committed (absolute-time) trajectory, which is how a preempting trajectory
+starts from where the running one will be (position and velocity). No Zenoh in here.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.planner.collision import HumanGeometry, World, cube_obstacles, human_obstacles
+from services.planner.ompl_fallback import OmplResult, OmplWorker, smooth_path, solve_rrtconnect
+from services.planner.stomp import Stomp, StompConfig, StompResult, required_duration
+from shared.config import PlannerConfig
+from shared.schemas import HumanSkeleton
+
+
+@dataclass
+class Motion:
+    path: np.ndarray  # (N, 7)
+    duration: float
+    collision_free: bool
+    planner: str  # "stomp" | "ompl" | "none"
+    wall_s: float
+    note: str = ""
+    stomp: StompResult | None = None
+    ompl: OmplResult | None = None
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.linspace(0.0, self.duration, len(self.path))
+
+
+class InProcessOmpl:
+    """The OMPL fallback run in the calling process (lockstep studies and tests, no threads to starve)."""
+
+    def __init__(self, seed: int = 0) -> None:
+        self.seed = seed
+
+    def solve(self, world, q0, qg, time_limit: float = 1.0, resolution: float = 0.005) -> OmplResult:
+        return solve_rrtconnect(world, q0, qg, time_limit, resolution, seed=self.seed)
+
+    def warm_up(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def stomp_config(cfg: PlannerConfig) -> StompConfig:
+    return StompConfig(n_waypoints=cfg.stomp_waypoints, rollouts=cfg.stomp_rollouts,
+                       max_iterations=cfg.stomp_iterations, time_budget_s=cfg.stomp_budget_s,
+                       velocity_scale=cfg.velocity_scale)
+
+
+def make_ompl(cfg: PlannerConfig):
+    return OmplWorker(cfg.seed) if cfg.ompl_process else InProcessOmpl(cfg.seed)
+
+
+class MotionPlanner:
+    """Plans single start-goal motions against a `World`."""
+
+    def __init__(self, cfg: PlannerConfig, ompl=None, stomp_cfg: StompConfig | None = None) -> None:
+        self.cfg = cfg
+        self.stomp = Stomp(stomp_cfg or stomp_config(cfg), seed=cfg.seed)
+        self.ompl = ompl
+
+    def plan(self, world: World, q0: np.ndarray, qg: np.ndarray, v0: np.ndarray | None = None) -> Motion:
+        start = time.perf_counter()
+        sc = self.stomp.cfg
+        if not world.is_valid(qg):
+            n = sc.n_waypoints
+            return Motion(np.linspace(q0, qg, n), sc.min_duration, False, "none", time.perf_counter() - start,
+                          "goal in collision")
+        if not world.is_valid(q0):
+            # starting inside a safety margin (the person came close): plan against contact only
+            world = World(world.table_z, 0.0, world.capsules, world.capsule_r, world.spheres, world.sphere_r)
+        res = self.stomp.solve(world, q0, qg, v0)
+        if res.collision_free or self.ompl is None:
+            return Motion(res.path, res.duration, res.collision_free, "stomp", time.perf_counter() - start,
+                          "" if res.collision_free else "stomp found no collision-free path", stomp=res)
+        ores = self.ompl.solve(world, q0, qg, self.cfg.ompl_time_s, self.cfg.ompl_resolution)
+        if ores.path is None:
+            return Motion(res.path, res.duration, False, "stomp", time.perf_counter() - start,
+                          f"stomp and ompl failed ({ores.status})", stomp=res, ompl=ores)
+        path = smooth_path(world, ores.path, sc.n_waypoints, resolution=sc.check_resolution)
+        ok = world.path_valid(path, sc.check_resolution)
+        duration = required_duration(path, sc.velocity_scale, sc.min_duration)
+        return Motion(path, duration, ok, "ompl", time.perf_counter() - start, "ompl fallback", stomp=res, ompl=ores)
+
+
+def build_world(cfg: PlannerConfig, table_z: float, skeleton: HumanSkeleton | None,
+                cubes: np.ndarray | None = None, geometry: HumanGeometry = HumanGeometry()) -> World:
+    """The collision world: table, the person of the latest skeleton, cubes resting on the table."""
+    world = World(table_z=table_z, table_margin=cfg.table_margin)
+    if skeleton is not None:
+        world = world.with_obstacles(*human_obstacles(skeleton, cfg.human_margin, geometry))
+    if cubes is not None and len(cubes):
+        pos, r = cube_obstacles(cubes, cfg.cube_margin)
+        world = world.with_obstacles(spheres=pos, sphere_r=r)
+    return world
+
+
+def sample(times: np.ndarray, q: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Position and velocity of a piecewise-linear timed trajectory at time t (held at the ends)."""
+    if t <= times[0] or len(times) == 1:
+        return q[0].copy(), np.zeros(q.shape[1])
+    if t >= times[-1]:
+        return q[-1].copy(), np.zeros(q.shape[1])
+    k = int(np.searchsorted(times, t, side="right")) - 1
+    dt = times[k + 1] - times[k]
+    v = (q[k + 1] - q[k]) / dt
+    return q[k] + v * (t - times[k]), v

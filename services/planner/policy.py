@@ -1,0 +1,538 @@
+"""The preemptive policy (the paper's Algorithms 1 and 2) and the reactive baseline, without Zenoh.
+
+`ActionManager` is the one action manager both algorithms share. Its step functions take messages
+and return `Output`s (a trajectory to publish, the status explaining it, and the sim time at which
+the output may take effect); an injectable wall clock measures planning time so lockstep studies
+can charge it to sim time (``planner.latency_charge``).
+
+- `on_heatmap` is Algorithm 1 (predictive node): when p_hat > gamma and no object is known, move
+  to the traversal pose above argmax(p_bar); a running predictive goal is replaced only if the new
+  cell is outside the tolerance (``tol_x_cells`` x ``tol_y_cells``).
+- `on_detection` is Algorithm 2 (definitive node): the object is known -> definitive action
+  (traversal to the true cell, pre-grasp, grasp, gripper closes, lift). If the running predictive
+  goal is within tolerance it is finished and the definitive motion continues from its end (the
+  published trajectory is the remainder of the running one followed by the new stages, so nothing
+  stops or jumps); otherwise it is preempted from the state the arm will have ``start_latency_s``
+  after the detection, with that velocity.
+- `tick` sequences the rest: once the definitive trajectory has run, the return action (to the
+  bin, gripper opens, back to ready); stages blocked by the person (goal in collision) are retried
+  every ``retry_s``.
+
+No stop-and-go storms - the hysteresis, all on sim time:
+1. the paper's tolerance: a new predictive cell within tol of the running goal changes nothing;
+2. persistence: a different cell must be the argmax (with p_hat > gamma) in ``persist``
+   consecutive heatmaps before it may preempt;
+3. dwell: at least ``dwell_s`` between two predictive trajectories;
+4. re-arming: after an object is handled, predictive actions wait until p_hat falls to gamma or
+   below (or a heatmap of a new placement_id arrives), so the last reach cannot send the arm back.
+Definitive actions bypass 2 and 3: the detected position is the truth.
+
+Reactive mode ignores heatmaps and plans the same motions (same speed limits) once the object is
+detected. `PolicyThreads` runs the two algorithms as two threads around one manager for the
+service: planning happens outside the manager's lock and a result is committed only if no newer
+decision superseded it meanwhile.
+"""
+from __future__ import annotations
+
+import itertools
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.planner.kinematics import GoalCache, build_goal_cache, solve_ik, top_down_rotation
+from services.planner.motion import MotionPlanner, build_world, sample
+from shared import arm
+from shared.config import Settings
+from shared.schemas import (HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, PlannerStatus, RobotState,
+                            Trajectory)
+
+log = logging.getLogger("handover.planner.policy")
+
+
+@dataclass
+class Output:
+    status: PlannerStatus
+    trajectory: Trajectory | None = None
+    available_t: float = 0.0  # sim time from which the output takes effect (lockstep charge)
+    planning_wall_s: float = 0.0
+
+
+@dataclass
+class Stage:
+    """One piece of an action: a motion to ``goal`` or a dwell while the gripper changes."""
+
+    name: str
+    goal: np.ndarray
+    gripper: float  # opening at the end of the stage
+    dwell_s: float = 0.0  # > 0: hold the pose this long (gripper ramps)
+    ignore_target: bool = False  # the target cube is not an obstacle (grasp, lift)
+
+
+@dataclass
+class Action:
+    kind: str  # predictive | definitive | return
+    goal_cell: list[int] | None
+    trajectory: Trajectory
+    remaining: list[Stage] = field(default_factory=list)  # stages still to plan (blocked ones)
+    planner: str = ""
+
+    @property
+    def end_t(self) -> float:
+        return float(self.trajectory.times[-1])
+
+
+@dataclass
+class _Decision:
+    kind: str
+    goal_cell: list[int] | None
+    stages: list[Stage]
+    t_in: float
+    p_hat: float | None
+    prefix: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # (times, q, gripper) kept from the running one
+    gen: int
+    note: str = ""
+
+
+class ActionManager:
+    """The shared action manager; thread-safe. All times are sim times except the injected clock."""
+
+    def __init__(self, settings: Settings, motion: MotionPlanner | None = None, goals: GoalCache | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.settings = settings
+        self.cfg = settings.planner
+        self.grid = settings.grid
+        self.mode = self.cfg.mode
+        self.motion = motion or MotionPlanner(self.cfg)
+        self.goals = goals or build_goal_cache(self.grid, self.cfg.traverse_height, self.cfg.pregrasp_clearance)
+        self.clock = clock
+        self.lock = threading.RLock()
+        self.robot: RobotState | None = None
+        self.skeleton: HumanSkeleton | None = None
+        self.active: Action | None = None
+        self.object_pos: np.ndarray | None = None  # the cube being handled, or seen on the table
+        self.object_cell: list[int] | None = None
+        self.handled_pos: np.ndarray | None = None
+        self.handled_placement: int | None = None
+        self.armed = True
+        self.busy: str | None = None  # the kind of the decision being planned now
+        self.gen = 0
+        self._ids = itertools.count(1)
+        self._candidate: tuple[list[int] | None, int] = (None, 0)
+        self._last_predictive_t = -np.inf
+        self._retry_t = -np.inf
+        self._bin_q: np.ndarray | None = None
+        self._pending_goal: list[int] | None = None
+        self._definitive_pending = False
+        self.counters: dict[str, int] = {}
+
+    # ---- inputs that only update state ------------------------------------------------------
+    def on_robot_state(self, msg: RobotState) -> None:
+        with self.lock:
+            self.robot = msg
+
+    def on_skeleton(self, msg: HumanSkeleton) -> None:
+        with self.lock:
+            self.skeleton = msg
+
+    def set_mode(self, mode: str, t: float) -> list[Output]:
+        """Switch preemptive/reactive; a predictive action left running goes back to ready."""
+        with self.lock:
+            self.mode = mode
+            if mode == "reactive" and self.active is not None and self.active.kind == "predictive":
+                d = self._decide("return", None, [Stage("ready", arm.READY_Q, 1.0)], t, None, "mode switch")
+            else:
+                return [Output(self._status(t, "idle" if self.active is None else self.active.kind,
+                                            note=f"mode {mode}"), available_t=t)]
+        return self._execute(d)
+
+    # ---- Algorithm 1: the predictive node ---------------------------------------------------
+    def on_heatmap(self, msg: Heatmap) -> list[Output]:
+        with self.lock:
+            if self.mode != "preemptive":
+                return []
+            if msg.p.shape != (self.grid.n, self.grid.m):
+                self._count("heatmap_wrong_shape")
+                return []
+            if not self.armed:
+                if msg.p_hat <= self.cfg.gamma or (msg.placement_id is not None
+                                                   and msg.placement_id != self.handled_placement):
+                    self.armed = True
+                else:
+                    return []
+            if self.object_pos is not None or self.busy in ("definitive", "return"):
+                return []
+            if self.active is not None and self.active.kind != "predictive":
+                return []
+            if msg.p_hat <= self.cfg.gamma:
+                self._candidate = (None, 0)
+                return []
+            cell = [int(msg.cell[0]), int(msg.cell[1])]
+            running = self.active.goal_cell if self.active is not None else None
+            if self.busy == "predictive" and self._pending_goal is not None:
+                running = self._pending_goal
+            if running is not None and self._within_tolerance(running, cell):
+                self._candidate = (None, 0)
+                return []
+            # hysteresis: persistence and dwell (module docstring)
+            same = self._candidate[0] == cell
+            self._candidate = (cell, self._candidate[1] + 1 if same else 1)
+            if running is not None and (self._candidate[1] < self.cfg.persist
+                                        or msg.t - self._last_predictive_t < self.cfg.dwell_s):
+                return []
+            if not self.goals.ok["traverse"][cell[0], cell[1]]:
+                self._count("unreachable_cell")
+                return []
+            stages = [Stage("traversal", self.goals.goal("traverse", cell), 1.0)]
+            d = self._decide("predictive", cell, stages, msg.t, msg.p_hat,
+                             "preempt predictive" if running is not None else "predictive")
+            self._last_predictive_t = msg.t
+        return self._execute(d)
+
+    # ---- Algorithm 2: the definitive node ---------------------------------------------------
+    def on_detection(self, msg: ObjectDetection) -> list[Output]:
+        with self.lock:
+            if not msg.detected:
+                if self.active is None or self.active.kind == "predictive":
+                    self.object_pos = None
+                self.handled_pos = None
+                return []
+            pos = np.asarray(msg.pos, float)
+            if self.object_pos is not None:
+                return []  # this object is already being handled
+            if self.handled_pos is not None and msg.event != "detected" \
+                    and np.linalg.norm(pos[:2] - self.handled_pos[:2]) < 0.03:
+                return []  # the cube we already took (a stale update)
+            cell = list(msg.cell) if msg.cell is not None else None
+            if cell is None or not self.grid.contains(*cell):
+                self._count("detection_off_grid")
+                return []
+            self.object_pos, self.object_cell = pos, cell
+            self.armed = False
+            self.handled_placement = self.skeleton.placement_id if self.skeleton is not None else None
+            self._definitive_pending = True
+            d = self._definitive_decision(msg.t)
+        return self._execute(d)
+
+    def _definitive_decision(self, t: float) -> _Decision:
+        pos, cell = self.object_pos, self.object_cell
+        qt, qp, qg = self._goals_at(cell, pos)
+        pick = [Stage("pregrasp", qp, 1.0), Stage("grasp", qg, 1.0, ignore_target=True),
+                Stage("close", qg, 0.0, dwell_s=self.cfg.grasp_close_s, ignore_target=True),
+                Stage("lift", qt, 0.0, ignore_target=True)]
+        act = self.active
+        if act is not None and act.kind == "predictive" and act.goal_cell is not None \
+                and self._within_tolerance(act.goal_cell, cell):
+            # finish the running predictive motion and continue from its end
+            prefix = self._prefix(t + self.cfg.start_latency_s)
+            d = self._decide("definitive", cell, pick, t, None, "continue from predictive", prefix)
+        else:
+            note = "preempt predictive" if act is not None and act.kind == "predictive" else "definitive"
+            d = self._decide("definitive", cell, [Stage("traversal", qt, 1.0)] + pick, t, None, note)
+        return d
+
+    # ---- sequencing ----------------------------------------------------------------------------
+    def tick(self, t: float) -> list[Output]:
+        """Advance the action sequence at sim time t (return after pick, retries of blocked stages)."""
+        with self.lock:
+            if self.busy is not None:
+                return []
+            act = self.active
+            retry = t - self._retry_t >= self.cfg.retry_s
+            if self._definitive_pending and (act is None or act.kind == "predictive"):
+                if not retry:
+                    return []
+                self._retry_t = t
+                d = self._definitive_decision(t)  # its first stage was blocked: try again
+            elif act is None:
+                return []
+            elif act.remaining:
+                if not retry:
+                    return []
+                self._retry_t = t
+                prefix = self._prefix(t + self.cfg.start_latency_s)
+                d = self._decide(act.kind, act.goal_cell, act.remaining, t, None, "retry blocked stage", prefix)
+            elif t < act.end_t:
+                return []
+            elif act.kind == "definitive":
+                if not retry:
+                    return []
+                self._retry_t = t
+                holding = self.robot.holding if self.robot is not None else True
+                stages = [Stage("ready", arm.READY_Q, 1.0)]
+                if holding:
+                    stages = [Stage("bin", self._bin_goal(), 0.0), Stage("drop", self._bin_goal(), 1.0,
+                                                                          dwell_s=self.cfg.drop_s)] + stages
+                d = self._decide("return", None, stages, t, None, "return" if holding else "return (not holding)")
+            elif act.kind == "return":
+                self.active = None
+                self.handled_pos, self.object_pos = self.object_pos, None
+                return [Output(self._status(t, "idle", note="at ready"), available_t=t)]
+            else:
+                return []
+        return self._execute(d)
+
+    # ---- decisions and planning -----------------------------------------------------------------
+    def _decide(self, kind, goal_cell, stages, t_in, p_hat, note, prefix=None) -> _Decision:
+        self.gen += 1
+        self.busy = kind
+        self._pending_goal = goal_cell if kind == "predictive" else None
+        return _Decision(kind, goal_cell, list(stages), t_in, p_hat, prefix, self.gen, note)
+
+    def _execute(self, d: _Decision) -> list[Output]:
+        """Plan a decision (callers hold no lock: the other thread keeps deciding meanwhile) and
+        commit it only if no newer decision superseded it."""
+        with self.lock:
+            t_start = d.t_in + self.cfg.start_latency_s
+            if d.prefix is not None:
+                times0, q0s, g0 = d.prefix
+                q_start, v_start = q0s[-1], np.zeros(7)
+                t_start = float(times0[-1])
+            else:
+                q_start, v_start = self._state_at(t_start)
+                g0 = None
+            world_full = build_world(self.cfg, self.grid.table_z, self.skeleton,
+                                     None if self.object_pos is None else self.object_pos[None])
+            # grasp, close and lift: the target is in the gripper and the gripper body reaches within
+            # a few mm of the table (the fingers straddle the cube), so no table margin there
+            world_free = build_world(self.cfg, self.grid.table_z, self.skeleton, None)
+            world_free.table_margin = 0.0
+        wall0 = self.clock()
+        seg_t, seg_q, seg_g, planned, planners, blocked_note = [], [], [], 0, set(), ""
+        q, v, gripper = q_start, v_start, (float(g0[-1]) if g0 is not None else self._gripper_now())
+        for stage in d.stages:
+            if stage.dwell_s > 0:
+                k = 5
+                seg_t.append(np.linspace(0.0, stage.dwell_s, k))
+                seg_q.append(np.repeat(q[None], k, axis=0))
+                seg_g.append(np.linspace(gripper, stage.gripper, k))
+                gripper = stage.gripper
+                planned += 1
+                continue
+            world = world_free if stage.ignore_target else world_full
+            m = self.motion.plan(world, q, stage.goal, v)
+            if not m.collision_free:
+                blocked_note = f"{stage.name}: {m.note}"
+                break
+            planners.add(m.planner)
+            seg_t.append(m.times)
+            seg_q.append(m.path)
+            seg_g.append(np.full(len(m.path), gripper))
+            gripper = stage.gripper
+            seg_g[-1][-1] = gripper
+            q, v = m.path[-1], np.zeros(7)
+            planned += 1
+        wall = self.clock() - wall0
+        with self.lock:
+            if d.gen != self.gen:
+                self._count("superseded")
+                return []  # a newer decision was taken while this one planned
+            self.busy = None
+            self._pending_goal = None
+            charge = max(self.cfg.start_latency_s, wall) if self.cfg.latency_charge == "wall" \
+                else self.cfg.start_latency_s
+            available = d.t_in + charge
+            planner = "+".join(sorted(planners))
+            if planned == 0:
+                self._count("blocked")
+                if d.prefix is not None and self.active is not None:
+                    # the running motion goes on as it is; it becomes this action's first part
+                    self.active = Action(d.kind, d.goal_cell, self.active.trajectory, d.stages, self.active.planner)
+                    if d.kind == "definitive":
+                        self._definitive_pending = False
+                if d.kind == "predictive":
+                    return [Output(self._status(d.t_in, "idle" if self.active is None else self.active.kind,
+                                                d.goal_cell, d.p_hat, note=f"blocked {blocked_note}"),
+                                   available_t=available, planning_wall_s=wall)]
+                # the arm keeps doing what it did; tick retries the action every retry_s
+                self._retry_t = d.t_in
+                return [Output(self._status(d.t_in, d.kind, d.goal_cell, d.p_hat, note=f"blocked {blocked_note}"),
+                               available_t=available, planning_wall_s=wall)]
+            times, qs, gs = self._concat(t_start, seg_t, seg_q, seg_g, d.prefix)
+            if self.cfg.latency_charge == "wall" and wall > self.cfg.start_latency_s and d.prefix is None \
+                    and (self.active is None or self.active.end_t <= t_start):
+                times = times + (wall - self.cfg.start_latency_s)  # at rest: start when the plan exists
+            traj = Trajectory(t=d.t_in, id=f"{d.kind}-{next(self._ids)}", kind=d.kind, goal_cell=d.goal_cell,
+                              times=times, q=qs, gripper=gs, stage=self._stage_name(d, planned))
+            self.active = Action(d.kind, d.goal_cell, traj, d.stages[planned:], planner)
+            if d.kind == "definitive":
+                self._definitive_pending = False
+            if d.kind == "predictive":
+                self._candidate = (None, 0)
+            self._count(f"sent_{d.kind}")
+            note = d.note + (f"; blocked {blocked_note}" if blocked_note else "")
+            status = self._status(d.t_in, d.kind, d.goal_cell, d.p_hat, traj.id, planner, note)
+            return [Output(status, traj, available, wall)]
+
+    @staticmethod
+    def _stage_name(d: _Decision, planned: int) -> str:
+        return "+".join(s.name for s in d.stages[:planned]) or "hold"
+
+    @staticmethod
+    def _concat(t_start, seg_t, seg_q, seg_g, prefix):
+        times, qs, gs = [], [], []
+        t = t_start
+        if prefix is not None:
+            times.append(prefix[0]), qs.append(prefix[1]), gs.append(prefix[2])
+        for k, (st, sq, sg) in enumerate(zip(seg_t, seg_q, seg_g)):
+            skip = 1 if (times or k > 0) else 0  # the first waypoint repeats the previous end
+            times.append(t + st[skip:]), qs.append(sq[skip:]), gs.append(sg[skip:])
+            t = t + st[-1]
+        return np.concatenate(times), np.concatenate(qs), np.concatenate(gs)
+
+    def _prefix(self, t_from: float):
+        """The running trajectory from t_from to its end (its state at t_from first)."""
+        act = self.active
+        if act is None:
+            q, _ = self._state_at(t_from)
+            return np.array([t_from]), q[None], np.array([self._gripper_now()])
+        tr = act.trajectory
+        if t_from >= tr.times[-1]:
+            return np.array([t_from]), tr.q[-1:].copy(), tr.gripper[-1:].copy()
+        q, _ = sample(tr.times, tr.q, t_from)
+        keep = tr.times > t_from
+        g = float(np.interp(t_from, tr.times, tr.gripper))
+        return (np.concatenate([[t_from], tr.times[keep]]), np.concatenate([q[None], tr.q[keep]]),
+                np.concatenate([[g], tr.gripper[keep]]))
+
+    def _state_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Where the arm will be at sim time t: on the running trajectory, else the measured state."""
+        act = self.active
+        if act is not None:
+            tr = act.trajectory
+            q, v = sample(tr.times, tr.q, t)
+            r = self.robot
+            if r is None or r.stopped_reason is None:
+                return q, v
+        if self.robot is not None:
+            return np.asarray(self.robot.q, float).copy(), np.zeros(7)
+        return arm.READY_Q.copy(), np.zeros(7)
+
+    def _gripper_now(self) -> float:
+        if self.active is not None:
+            return float(self.active.trajectory.gripper[-1])
+        return float(self.robot.gripper) if self.robot is not None else 1.0
+
+    def _goals_at(self, cell, pos) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Traversal, pre-grasp and grasp joint goals at the detected cube, seeded from the cell's cache."""
+        names = ("traverse", "pregrasp", "grasp")
+        seeds = np.stack([self.goals.goal(n, cell) for n in names])
+        targets = np.stack([self.goals.tcp_target(n, float(pos[0]), float(pos[1])) for n in names])
+        q, e = solve_ik(targets, top_down_rotation(self.goals.yaw), seeds, nominal=seeds, iters=20)
+        return tuple(np.where((e < 1e-3)[:, None], q, seeds))
+
+    def _bin_goal(self) -> np.ndarray:
+        if self._bin_q is None:
+            x, y, z = self.cfg.bin_pos
+            q, e = solve_ik(np.array([[x, y, z]]), top_down_rotation(self.goals.yaw), arm.READY_Q[None],
+                            nominal=arm.READY_Q[None])
+            if e[0] > 1e-3:
+                log.warning("bin position %s is not reachable top-down (error %.3f)", self.cfg.bin_pos, e[0])
+            self._bin_q = q[0]
+        return self._bin_q
+
+    def _within_tolerance(self, a, b) -> bool:
+        return abs(a[0] - b[0]) <= self.cfg.tol_x_cells and abs(a[1] - b[1]) <= self.cfg.tol_y_cells
+
+    def _status(self, t, action, goal_cell=None, p_hat=None, trajectory_id=None, planner="", note="") -> PlannerStatus:
+        return PlannerStatus(t=t, mode=self.mode, action=action, goal_cell=goal_cell, p_hat=p_hat,
+                             trajectory_id=trajectory_id, planner=planner, note=note)
+
+    def _count(self, name: str) -> None:
+        self.counters[name] = self.counters.get(name, 0) + 1
+
+    def snapshot(self) -> dict:
+        with self.lock:
+            return {"mode": self.mode, "action": None if self.active is None else self.active.kind,
+                    "goal_cell": None if self.active is None else self.active.goal_cell,
+                    "counters": dict(self.counters)}
+
+
+class PolicyThreads:
+    """Algorithms 1 and 2 as two threads around one `ActionManager` (the service's runtime).
+
+    The heatmap thread handles only the newest heatmap (older ones are counted as skipped); the
+    detection thread handles detections in order and ticks the sequencing every ``tick_s`` of wall
+    time with the newest robot state's sim time.
+    """
+
+    def __init__(self, manager: ActionManager, publish: Callable[[Output], None], tick_s: float = 0.02) -> None:
+        self.manager = manager
+        self.publish = publish
+        self.tick_s = tick_s
+        self._heatmap: Heatmap | None = None
+        self._heatmap_cv = threading.Condition()
+        self._detections: queue.Queue[ObjectDetection | ModeRequest] = queue.Queue(maxsize=100)
+        self._stop = threading.Event()
+        self.skipped_heatmaps = 0
+        self._threads = [threading.Thread(target=self._predictive_loop, name="planner-predictive", daemon=True),
+                         threading.Thread(target=self._definitive_loop, name="planner-definitive", daemon=True)]
+
+    def start(self) -> None:
+        for th in self._threads:
+            th.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        with self._heatmap_cv:
+            self._heatmap_cv.notify_all()
+        for th in self._threads:
+            th.join(timeout=5.0)
+
+    def put_heatmap(self, msg: Heatmap) -> None:
+        with self._heatmap_cv:
+            if self._heatmap is not None:
+                self.skipped_heatmaps += 1
+            self._heatmap = msg
+            self._heatmap_cv.notify()
+
+    def put_mode(self, msg: ModeRequest) -> None:
+        """A mode switch, applied in order with the detections on the definitive thread."""
+        self._detections.put(msg)
+
+    def put_detection(self, msg: ObjectDetection) -> None:
+        try:
+            self._detections.put_nowait(msg)
+        except queue.Full:
+            self.manager._count("detections_dropped")
+
+    def _emit(self, outs: list[Output]) -> None:
+        for out in outs:
+            try:
+                self.publish(out)
+            except Exception:
+                log.exception("publishing a planner output failed")
+
+    def _predictive_loop(self) -> None:
+        while not self._stop.is_set():
+            with self._heatmap_cv:
+                while self._heatmap is None and not self._stop.is_set():
+                    self._heatmap_cv.wait(0.5)
+                msg, self._heatmap = self._heatmap, None
+            if msg is None:
+                continue
+            try:
+                self._emit(self.manager.on_heatmap(msg))
+            except Exception:
+                log.exception("predictive step failed")
+
+    def _definitive_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self._detections.get(timeout=self.tick_s)
+            except queue.Empty:
+                msg = None
+            try:
+                if isinstance(msg, ModeRequest):
+                    self._emit(self.manager.set_mode(msg.mode, msg.t))
+                elif msg is not None:
+                    self._emit(self.manager.on_detection(msg))
+                robot = self.manager.robot
+                if robot is not None:
+                    self._emit(self.manager.tick(robot.t))
+            except Exception:
+                log.exception("definitive step failed")

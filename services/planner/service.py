@@ -1,0 +1,66 @@
+"""The planner service: a thin Zenoh wrapper around the policy threads (services/planner/policy.py).
+
+Reads heatmaps, object detections, robot state and the person's skeleton; publishes trajectories
+and planner status; answers mode requests. All logic lives in the Zenoh-free cores.
+"""
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from services.planner.motion import MotionPlanner, make_ompl
+from services.planner.policy import ActionManager, Output, PolicyThreads
+from shared.bus import Bus
+from shared.schemas import HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, Reply, RobotState
+from shared.service import Service
+
+
+class PlannerService(Service):
+    name = "planner"
+
+    def start(self, bus: Bus) -> None:
+        cfg = self.settings.planner
+        self.ompl = make_ompl(cfg)
+        # start the OMPL worker process now (spawn + imports take about a second), not on first use
+        threading.Thread(target=self.ompl.warm_up, name="planner-ompl-warmup", daemon=True).start()
+        self.manager = ActionManager(self.settings, MotionPlanner(cfg, self.ompl))
+        self.traj_pub = bus.publisher(self.keys.trajectory)
+        self.status_pub = bus.publisher(self.keys.planner_status)
+        self.threads = PolicyThreads(self.manager, self._publish)
+        bus.subscribe(self.keys.robot_state, RobotState, self.manager.on_robot_state)
+        bus.subscribe(self.keys.skeleton, HumanSkeleton, self.manager.on_skeleton)
+        bus.subscribe(self.keys.heatmap, Heatmap, self._on_heatmap)
+        bus.subscribe(self.keys.object_detection, ObjectDetection, self.threads.put_detection)
+        bus.queryable(self.keys.planner_mode, ModeRequest, self._on_mode)
+        self.threads.start()
+
+    def _on_heatmap(self, msg: Heatmap) -> None:
+        self.counters.inc("heatmaps")
+        self.threads.put_heatmap(msg)
+
+    def _publish(self, out: Output) -> None:
+        if out.trajectory is not None:
+            self.traj_pub.put(out.trajectory)
+            self.counters.inc(f"trajectory_{out.trajectory.kind}")
+        self.status_pub.put(out.status)
+
+    def _on_mode(self, req: ModeRequest) -> Reply:
+        # the switch itself is instant; a return to ready it may cause is planned on the definitive thread
+        self.threads.put_mode(req)
+        return Reply(t=req.t, ok=True, data={"mode": req.mode})
+
+    def shutdown(self) -> None:
+        threads = getattr(self, "threads", None)
+        if threads is not None:
+            threads.stop()
+        ompl = getattr(self, "ompl", None)
+        if ompl is not None:
+            ompl.close()
+
+    def status(self) -> dict[str, Any]:
+        manager = getattr(self, "manager", None)
+        if manager is None:
+            return {}
+        snap = manager.snapshot()
+        snap["skipped_heatmaps"] = self.threads.skipped_heatmaps
+        return snap

@@ -1,0 +1,94 @@
+"""The intent service publishes one heatmap per feature frame over Zenoh and survives malformed input."""
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from services.intent.service import IntentService
+from shared.bus import Bus, BusError
+from shared.codec import packb
+from shared.schemas import Features, Heatmap, StatusRequest
+from shared.service import run_service
+
+from tests.conftest import ROOT, service_env, stop_process
+
+
+def wait_status(bus, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return bus.request(bus.keys.status("intent"), StatusRequest(t=0.0), timeout=1.0)
+        except BusError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
+@pytest.fixture
+def running_service(settings, small_checkpoint):
+    _, path, _ = small_checkpoint
+    s = settings.model_copy(update={"intent": settings.intent.model_copy(update={"checkpoint": path})})
+    service = IntentService(s)
+    stop = threading.Event()
+    th = threading.Thread(target=run_service, args=(service, stop), kwargs={"install_signals": False})
+    th.start()
+    try:
+        yield service
+    finally:
+        stop.set()
+        th.join(timeout=10)
+
+
+def test_every_feature_frame_gets_one_heatmap_stamped_with_its_t_despite_malformed_input(
+        settings, running_service, small_checkpoint):
+    _, _, ds = small_checkpoint
+    sl = ds.frames(0)
+    with Bus(settings, "test") as bus:
+        wait_status(bus)
+        got = bus.subscribe_queue(bus.keys.heatmap, Heatmap)
+        time.sleep(0.3)
+        pub = bus.publisher(bus.keys.features)
+        sent = []
+        for k, (t, f, v) in enumerate(zip(ds.t[sl], ds.f[sl], ds.valid[sl])):
+            pub.put(Features(t=float(t), f=f, valid=v, placement_id=1, frame=k))
+            sent.append(float(t))
+            if k == 3:
+                bus.session.put(bus.keys.features, b"\x93garbage")  # not msgpack
+                bus.session.put(bus.keys.features, packb({"v": 1, "t": 1.0}))  # missing fields
+                bad = Features(t=float(t), f=np.zeros(3, np.float32), valid=np.ones(3, bool)).to_dict()
+                bus.session.put(bus.keys.features, packb(bad))  # wrong feature size for the model
+        received = []
+        deadline = time.monotonic() + 15
+        while len(received) < len(sent) and time.monotonic() < deadline:
+            try:
+                received.append(got.get(timeout=0.5))
+            except Exception:
+                pass
+        time.sleep(0.3)
+        assert got.empty()  # nothing extra (no heatmap for the bad frames)
+        assert [h.t for h in received] == sent
+        assert all(h.p.shape == (5, 10) and h.placement_id == 1 for h in received)
+        status = wait_status(bus)
+        assert status.ok
+        assert status.data["counters"]["dropped"] == 2
+        assert status.data["skipped"] == 1
+        assert status.data["counters"]["heatmaps"] == len(sent)
+
+
+def test_the_service_process_starts_and_stops_on_sigterm(router_endpoint, settings, small_checkpoint):
+    _, path, _ = small_checkpoint
+    proc = subprocess.Popen([sys.executable, "-m", "services.intent"], cwd=ROOT,
+                            env=service_env(router_endpoint, HANDOVER_INTENT__CHECKPOINT=str(path)),
+                            stderr=subprocess.PIPE)
+    try:
+        with Bus(settings, "test") as bus:
+            status = wait_status(bus, timeout=30)
+            assert status.ok and status.data["placeholder"] is False
+            assert status.data["grid"] == [5, 10]
+        proc.terminate()
+        assert proc.wait(timeout=10) == 0
+    finally:
+        stop_process(proc)

@@ -1,0 +1,137 @@
+"""Object detection from the overhead RGB-D camera: the cube resting on the table, debounced.
+
+Frames come from our own small MuJoCo scene (tests/perception/synthetic.py).
+"""
+import numpy as np
+import pytest
+
+from services.perception.detection import ObjectDetector
+from shared.config import DetectionConfig, GridConfig
+from shared.markers import CUBE_SIZE
+from tests.perception.synthetic import SyntheticScene
+
+GRID = GridConfig()
+CFG = DetectionConfig()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    sc = SyntheticScene(320, 240, table_z=GRID.table_z)
+    yield sc
+    sc.close()
+
+
+def _clear(scene):
+    for body in ("hand", "occluder", "cube", "head", "m_palm", "m_elbow", "m_shoulder"):
+        scene.hide(body)
+
+
+def _yaw(a):
+    return (np.cos(a / 2), 0.0, 0.0, np.sin(a / 2))
+
+
+def _run(det, frames, t0=0.0):
+    out = []
+    for k, fr in enumerate(frames):
+        fr.t = t0 + k / 30
+        out.append(det.step(fr))
+    return out
+
+
+def test_a_resting_cube_is_found_in_the_right_cell_within_1_cm_in_200_of_200_random_placements(scene):
+    _clear(scene)
+    rng = np.random.default_rng(2024)
+    right, errors = 0, []
+    margin = 0.01  # the cube centre is kept 1 cm inside its cell (placements aim at cell centres)
+    for k in range(200):
+        i, j = int(rng.integers(GRID.n)), int(rng.integers(GRID.m))
+        cx, cy = GRID.cell_center(i, j)
+        x, y = cx + rng.uniform(-1, 1) * (GRID.cell / 2 - margin), cy + rng.uniform(-1, 1) * (GRID.cell / 2 - margin)
+        scene.set_body("cube", (x, y, GRID.table_z + CUBE_SIZE / 2), _yaw(rng.uniform(0, np.pi)))
+        frame = scene.render("overhead")
+        det = ObjectDetector(CFG, GRID)
+        msgs = _run(det, [frame] * (CFG.debounce_frames + 2), t0=10.0 * k)
+        events = [m.event for m in msgs]
+        assert events.count("detected") == 1 and events.index("detected") == CFG.debounce_frames - 1
+        hit = msgs[CFG.debounce_frames - 1]
+        assert hit.detected and hit.t == 10.0 * k + (CFG.debounce_frames - 1) / 30
+        right += hit.cell == [i, j]
+        errors.append(np.linalg.norm(hit.pos - [x, y, GRID.table_z + CUBE_SIZE / 2]))
+    assert right == 200
+    assert max(errors) < 0.01, f"max position error {max(errors):.4f} m"
+
+
+def test_nothing_is_reported_while_the_cube_is_in_the_hand_even_at_the_table(scene):
+    _clear(scene)
+    det = ObjectDetector(CFG, GRID)
+    cube = np.array([0.6, 0.1, GRID.table_z + CUBE_SIZE / 2])
+    for z_lift in (0.0, 0.05, 0.2):  # held at the table, then lifted
+        scene.set_body("cube", cube + [0, 0, z_lift])
+        scene.set_body("hand", cube + [0.01, 0, z_lift + CUBE_SIZE / 2 + 0.01])  # plate on top
+        msgs = _run(det, [scene.render("overhead")] * 20)
+        assert not any(m.detected for m in msgs) and all(m.event == "update" for m in msgs)
+
+
+def test_a_hand_next_to_the_cube_delays_the_detection_until_it_withdraws(scene):
+    _clear(scene)
+    det = ObjectDetector(CFG, GRID)
+    cube = np.array([0.6, -0.1, GRID.table_z + CUBE_SIZE / 2])
+    scene.set_body("cube", cube)
+    scene.set_body("hand", cube + [0.05, 0.0, 0.03])  # just released: the hand is still beside it
+    assert not any(m.detected for m in _run(det, [scene.render("overhead")] * 10))
+    assert det.finder.last_rejects == ["a foreign object is near"]
+    scene.set_body("hand", cube + [0.25, 0.0, 0.15])
+    msgs = _run(det, [scene.render("overhead")] * 10, t0=1.0)
+    assert [m.event for m in msgs].index("detected") == CFG.debounce_frames - 1
+
+
+def test_a_moving_cube_is_never_reported(scene):
+    _clear(scene)
+    det = ObjectDetector(CFG, GRID)
+    frames = []
+    for k in range(30):  # sliding 1 cm per frame (0.3 m/s) along the table
+        scene.set_body("cube", (0.5 + 0.01 * k, 0.0, GRID.table_z + CUBE_SIZE / 2))
+        frames.append(scene.render("overhead"))
+    assert not any(m.detected for m in _run(det, frames))
+
+
+def test_the_detection_is_cleared_when_the_spot_is_seen_empty_but_kept_while_it_is_covered(scene):
+    _clear(scene)
+    det = ObjectDetector(CFG, GRID)
+    cube = np.array([0.7, 0.3, GRID.table_z + CUBE_SIZE / 2])
+    scene.set_body("cube", cube)
+    msgs = _run(det, [scene.render("overhead")] * 6)
+    assert msgs[-1].detected
+    scene.set_body("occluder", cube + [0, 0, 0.10], (0.7071, 0.0, 0.7071, 0.0))  # a board above it
+    msgs = _run(det, [scene.render("overhead")] * 20, t0=1.0)
+    assert all(m.detected and m.event == "update" for m in msgs)
+    scene.hide("occluder")
+    scene.hide("cube")  # picked up
+    msgs = _run(det, [scene.render("overhead")] * 8, t0=2.0)
+    events = [m.event for m in msgs]
+    assert events.index("cleared") == CFG.clear_frames - 1 and events.count("cleared") == 1
+    assert not msgs[-1].detected and msgs[CFG.clear_frames - 1].cell == list(GRID.cell_of(*cube[:2]))
+
+
+def test_a_cube_off_the_grid_is_not_reported_as_a_placement(scene):
+    _clear(scene)
+    det = ObjectDetector(CFG, GRID)
+    scene.set_body("cube", (0.3, 0.0, GRID.table_z + CUBE_SIZE / 2))  # between the robot and the grid
+    msgs = _run(det, [scene.render("overhead")] * 10)
+    assert not any(m.detected for m in msgs) and det.counters["off_grid"] >= 1
+
+
+def test_detection_works_on_a_table_at_another_height_and_a_10_by_20_grid():
+    grid = GridConfig(n=10, m=20, cell=0.04, table_z=0.3)
+    sc = SyntheticScene(320, 240, table_z=grid.table_z)
+    try:
+        for body in ("hand", "occluder", "head", "m_palm", "m_elbow", "m_shoulder"):
+            sc.hide(body)
+        det = ObjectDetector(CFG, grid)
+        x, y = grid.cell_center(7, 3)
+        sc.set_body("cube", (x + 0.005, y - 0.004, grid.table_z + CUBE_SIZE / 2))
+        msgs = _run(det, [sc.render("overhead")] * 6)
+        assert msgs[-1].detected and msgs[-1].cell == [7, 3]
+        assert abs(msgs[-1].pos[2] - (grid.table_z + CUBE_SIZE / 2)) < 1e-9
+    finally:
+        sc.close()

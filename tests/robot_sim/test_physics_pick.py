@@ -1,0 +1,73 @@
+"""In physics, the gripper really holds and lifts a cube; a grasp is only reported when it does."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.robot_sim.executor import joint_move
+from shared import markers
+
+from .conftest import pick_poses, run_alive, scripted_pick
+
+
+@pytest.mark.parametrize("cell", [(0, 0), (2, 4)], ids=["corner", "centre"])
+def test_arm_picks_a_cube_from_a_cell_and_lifts_it(sim, cell):
+    x, y = sim.grid.cell_center(*cell)
+    c = sim.put_cube((x, y))
+    sim.step(0.2)
+    events = scripted_pick(sim, x, y)
+    grasps = [e for e in events if e.event == "grasp"]
+    assert len(grasps) == 1, [e.event for e in events]
+    state = sim.robot_state()
+    assert state.holding
+    assert 0.25 < state.gripper < 0.40, "the pads rest on the 2.54 cm cube (opening / 0.08 m)"
+    cube = sim.cube_pos(c)
+    assert cube[2] - markers.CUBE_SIZE / 2 > sim.layout.table_z + 0.08, "the cube was lifted ~10 cm"
+    tcp = sim.data.site_xpos[sim.ids.tcp_site]
+    assert np.linalg.norm(cube - tcp) < 0.01, "the cube sits between the pads"
+    truth = sim.objects()
+    assert truth.held_by_robot == [True]
+
+
+def test_closing_on_a_cube_on_the_table_is_no_grasp_until_lifted(sim):
+    x, y = sim.grid.cell_center(1, 3)
+    sim.put_cube((x, y))
+    sim.step(0.2)
+    pre, grasp = pick_poses(sim, x, y)
+    events = []
+    for traj in (joint_move(sim.robot_state().q, pre, sim.t, speed=0.6),):
+        sim.submit_trajectory(traj)
+        events += [e for o in run_alive(sim, traj.times[-1] + 0.2) for e in o.events]
+    traj = joint_move(pre, grasp, sim.t, speed=0.2)
+    sim.submit_trajectory(traj)
+    events += [e for o in run_alive(sim, traj.times[-1] + 0.2) for e in o.events]
+    close = joint_move(grasp, grasp, sim.t, gripper=0.0)
+    close.times = np.linspace(sim.t, sim.t + 0.4, len(close.times))
+    sim.submit_trajectory(close)
+    events += [e for o in run_alive(sim, sim.t + 0.6) for e in o.events]
+    assert sim.robot_state().holding
+    assert "grasp" not in [e.event for e in events]
+
+
+def test_closing_on_nothing_reports_no_grasp(sim):
+    x, y = sim.grid.cell_center(2, 2)
+    events = scripted_pick(sim, x, y)  # no cube there
+    assert "grasp" not in [e.event for e in events]
+    state = sim.robot_state()
+    assert not state.holding
+    assert state.gripper < 0.05, "the fingers closed fully"
+
+
+def test_opening_the_gripper_lets_the_cube_go(sim):
+    x, y = sim.grid.cell_center(3, 6)
+    c = sim.put_cube((x, y))
+    sim.step(0.2)
+    scripted_pick(sim, x, y)
+    assert sim.robot_state().holding
+    q = sim.robot_state().q
+    release = joint_move(q, q, sim.t, gripper=1.0)
+    release.times = np.linspace(sim.t, sim.t + 0.3, len(release.times))
+    sim.submit_trajectory(release)
+    run_alive(sim, sim.t + 1.0)
+    assert not sim.robot_state().holding
+    assert sim.cube_pos(c)[2] == pytest.approx(sim.layout.table_z + markers.CUBE_SIZE / 2, abs=0.003)
