@@ -81,8 +81,10 @@ def within_limits(q: np.ndarray, margin: float = 0.0) -> bool:
     return bool(np.all(q >= LOWER + margin) and np.all(q <= UPPER - margin))
 
 
-#: the ready pose: flange 0.40 m above the table's near grid edge (x 0.50, y 0), pointing down
-READY_Q = np.array([-0.391, -1.5117, 0.0839, 1.9819, -0.0061, 1.1007, 1.4455])
+#: the ready pose: flange 0.40 m above the table at (x 0.38, y 0), pointing down, fingers closing along
+#: world y; 7 cm short of the grid's near edge so that, seen from the overhead camera, the arm at
+#: ready hides no cell (robot_sim; was x 0.50, which hid row 0 under the wrist)
+READY_Q = np.array([-0.3693, -1.7829, -0.0734, 2.2239, -0.0171, 1.1292, 1.3115])
 
 #: the parallel-jaw gripper (the project's own): the tool centre point (between the finger pads)
 #: lies this far along the flange's +z axis; max opening between the pads; its collision capsule

@@ -266,6 +266,19 @@ class Bus:
     def declare_token(self, key: str) -> None:
         self._keep(self.session.liveliness().declare_token(key))
 
+    def watch_liveliness(self, key: str, on_change: Callable[[str, bool], None]) -> None:
+        """Call ``on_change(last key chunk, alive)`` for every token on ``key`` (a wildcard), current
+        tokens first; a crashed process's token disappears within milliseconds."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            try:
+                on_change(name, sample.kind == zenoh.SampleKind.PUT)
+            except Exception:
+                log.exception("liveliness callback for %s failed", key)
+
+        self._keep(self.session.liveliness().declare_subscriber(key, on_sample, history=True))
+
     def alive_services(self, timeout: float = 1.0) -> set[str]:
         """Names of the services whose liveliness token is currently declared."""
         names = set()

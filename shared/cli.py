@@ -4,7 +4,7 @@
   handover down     stop everything (returns when no process of the stack is left)
   handover status   supervisord's view and each service's liveliness, heartbeat and counters
   handover router   run a loopback Zenoh router in this process (what supervisord runs)
-  handover demo     the main job: up, show health, run the demo trials once available, down
+  handover demo     the main job: up, a preemptive and a reactive trial over HTTP, metrics, down
 
 Every command takes --config FILE and --set section.field=value (see shared/config.py).
 """
@@ -32,7 +32,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     for name in ("up", "down", "status", "router", "demo"):
-        add_config_arguments(sub.add_parser(name))
+        cmd = sub.add_parser(name)
+        add_config_arguments(cmd)
+        if name == "demo":
+            cmd.add_argument("--slots", type=int, default=5, help="placements per trial (default 5)")
     args = parser.parse_args(argv)
     settings = settings_from_args(args)
     stack = Stack(settings)
@@ -60,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.command == "demo":
         from shared.demo import run_demo
-        return run_demo(stack)
+        return run_demo(stack, slots=args.slots)
     return 2
 
 

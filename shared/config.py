@@ -116,11 +116,12 @@ class DetectionConfig(BaseModel):
     debounce_frames: int = Field(5, ge=1, description="consecutive resting frames before `detected`")
     clear_frames: int = Field(5, ge=1, description="consecutive empty-spot frames before `cleared`")
     stable_tol_m: float = Field(0.004, gt=0, description="max drift of a resting cube between frames")
-    height_tol_m: float = Field(0.006, gt=0, description="tolerance on the cube top's height")
+    height_tol_m: float = Field(0.004, gt=0, description="tolerance on the cube top's height")
     area_min_frac: float = Field(0.6, gt=0, le=1, description="min visible fraction of the top face")
-    hand_clear_m: float = Field(0.06, ge=0, description="no foreign object within this xy radius")
+    hand_clear_m: float = Field(0.03, ge=0, description="no foreign object within this xy radius of the cube")
     hand_clear_height_m: float = Field(0.12, ge=0, description="foreign objects above this are ignored")
-    hue_tol_deg: float = Field(40.0, gt=0, le=180, description="max hue distance to CUBE_RGBA's hue (lighting and overexposure shift it)")
+    hand_veto_s: float = Field(1.0, gt=0, description="a cube still for this long is resting, hand or not")
+    hue_tol_deg: float = Field(40.0, gt=0, le=180, description="max hue distance to CUBE_RGBA's (light shifts it)")
     sat_range: tuple[int, int] = Field((30, 210), description="HSV saturation (0-255) of cube pixels")
     min_value: int = Field(60, ge=0, le=255, description="min HSV value (brightness) of cube pixels")
 
@@ -133,6 +134,7 @@ class CameraKeypointConfig(BaseModel):
     min_visible_frac: float = Field(0.2, gt=0, le=1, description="min visible fraction of a marker disc")
     max_fit_rms_m: float = Field(0.002, gt=0, description="max RMS residual of a marker's sphere fit")
     max_depth_m: float = Field(4.0, gt=0)
+    head_no_roll_fallback: bool = Field(True, description="nose + one cheek: head pose without roll")
 
 
 class PerceptionConfig(BaseModel):

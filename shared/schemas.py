@@ -472,6 +472,7 @@ class ResetRequest(Message):
     """``sim/cmd/reset``: put the arm at ready, clear the table, the person at rest."""
 
     seed: int = 0
+    rate: float | None = None  # realtime pacing factor from now on (sim s per wall s); None keeps it
 
 
 @dataclass(kw_only=True)

@@ -19,11 +19,10 @@ from supervisor.xmlrpc import SupervisorTransport
 
 from shared.bus import Bus
 from shared.config import Settings
-from shared.schemas import Heartbeat
+from shared.health import SERVICES, HealthMonitor
 
 ROOT = Path(__file__).resolve().parents[1]
 SUPERVISOR_CONF = ROOT / "deploy" / "supervisord.conf"
-SERVICES = ("robot_sim", "perception", "intent", "planner", "control")
 PROGRAMS = ("router", *SERVICES)
 
 
@@ -119,29 +118,16 @@ class Stack:
 
     def health(self, listen_s: float = 1.5) -> dict[str, dict[str, Any]]:
         """Liveliness and the latest heartbeat of every service, read over the bus."""
-        beats: dict[str, Heartbeat] = {}
         with Bus(self.settings, "cli") as bus:
-            bus.subscribe(bus.keys.heartbeat_all, Heartbeat, lambda hb: beats.__setitem__(hb.service, hb))
+            monitor = HealthMonitor(bus)
             time.sleep(listen_s)
-            alive = bus.alive_services()
-        out = {}
-        now = time.time()
-        for name in ("router", *SERVICES):
-            hb = beats.get(name)
-            out[name] = {
-                "alive": name in alive,
-                "heartbeat_age_s": round(now - hb.wall, 3) if hb else None,
-                "placeholder": hb.placeholder if hb else None,
-                "counters": hb.counters if hb else {},
-            }
-        return out
+            return monitor.snapshot()
 
     def wait_healthy(self, timeout: float = 30.0) -> dict[str, dict[str, Any]]:
         deadline = time.monotonic() + timeout
         health: dict[str, dict[str, Any]] = {}
         while time.monotonic() < deadline:
             health = self.health()
-            if all(h["alive"] and (name == "router" or h["heartbeat_age_s"] is not None)
-                   for name, h in health.items()):
+            if all(h["healthy"] for h in health.values()):
                 return health
         raise TimeoutError(f"services not healthy after {timeout} s: {health}")

@@ -1,10 +1,6 @@
-"""Entry point: `python -m services.control` (a placeholder until the control issue lands)."""
-from shared.service import PlaceholderService, main_for
-
-
-class ControlPlaceholder(PlaceholderService):
-    name = "control"
-
+"""Entry point: `python -m services.control` (HTTP API on control.host:control.port)."""
+from services.control.service import ControlService
+from shared.service import main_for
 
 if __name__ == "__main__":
-    main_for(ControlPlaceholder)
+    main_for(ControlService)

@@ -1,0 +1,128 @@
+"""The HTTP API (FastAPI): start trials, read them and the metrics, check the system's health.
+
+| method and path | what |
+|---|---|
+| POST /trials | start a trial (mode, participant, slots, sim rate); 201, 409 while one runs, 422 on bad input |
+| GET /trials | every trial with its status |
+| GET /trials/{id} | one trial: status, per-placement metrics, events |
+| POST /trials/{id}/abort | stop a running trial (the robot is stopped) |
+| GET /metrics | by mode: means, medians, improvements, prediction errors, paired tests |
+| GET /export.csv | every placement with its metrics, as CSV |
+| GET /health | each service's liveliness, heartbeat age and counters |
+
+When ``control.api_token`` is set, the mutating endpoints need ``Authorization: Bearer <token>``.
+The OpenAPI document is at /openapi.json, the interactive docs at /docs.
+"""
+from __future__ import annotations
+
+import json
+import secrets
+import threading
+from typing import Any, Callable, Literal
+
+from fastapi import Depends, FastAPI, Header, HTTPException, Response, status
+from pydantic import BaseModel, Field, field_validator
+
+from services.control.metrics import summarize
+from services.control.store import Store
+from services.control.trials import TrialRunner, TrialSpec, random_slots
+from shared.config import Settings
+
+
+class TrialRequest(BaseModel):
+    """A trial: the same person places cubes in a sequence of slots, the robot picks each one up."""
+
+    mode: Literal["preemptive", "reactive"] = Field(description="planner mode for the whole trial")
+    participant_seed: int = Field(0, ge=0, description="the simulated participant (seed of their style)")
+    style: dict[str, Any] = Field(default_factory=dict, description="overrides of the participant's drawn style")
+    slots: list[tuple[int, int]] | None = Field(
+        None, description="cells [i, j] to place in, in order; default: `slot_count` random cells from `seed`")
+    slot_count: int = Field(11, ge=1, le=200, description="number of random slots when `slots` is not given")
+    seed: int = Field(0, ge=0, description="seed of the random slots and of each placement's irregularities")
+    sim_rate: float = Field(1.0, gt=0, le=100, description="sim seconds per wall second")
+
+    @field_validator("slots")
+    @classmethod
+    def _not_empty(cls, v: list[tuple[int, int]] | None) -> list[tuple[int, int]] | None:
+        if v is not None and len(v) == 0:
+            raise ValueError("slots must not be empty (omit it for random slots)")
+        return v
+
+
+class TrialCreated(BaseModel):
+    id: int
+    status: str
+    slots: list[tuple[int, int]]
+
+
+def create_app(settings: Settings, store: Store, runner: TrialRunner,
+               health: Callable[[], dict[str, Any]]) -> FastAPI:
+    app = FastAPI(title="handover control", version="1.0",
+                  description="Runs preemptive and reactive handover trials and reports the paper's metrics.")
+    grid = settings.grid
+    lock = threading.Lock()
+    worker: dict[str, threading.Thread | None] = {"thread": None}
+
+    def require_token(authorization: str | None = Header(None)) -> None:
+        token = settings.control.api_token
+        if not token:
+            return
+        if authorization is None or not secrets.compare_digest(authorization, f"Bearer {token}"):
+            raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing or wrong API token (Authorization: Bearer ...)")
+
+    @app.post("/trials", status_code=201, response_model=TrialCreated, dependencies=[Depends(require_token)])
+    def start_trial(req: TrialRequest) -> TrialCreated:
+        slots = req.slots if req.slots is not None else random_slots(grid, req.slot_count, req.seed)
+        for k, (i, j) in enumerate(slots):
+            if not grid.contains(i, j):
+                raise HTTPException(422, f"slot {k} = [{i}, {j}] is outside the {grid.n} x {grid.m} grid")
+        spec = TrialSpec(mode=req.mode, slots=[tuple(s) for s in slots], participant_seed=req.participant_seed,
+                         style=req.style, seed=req.seed, sim_rate=req.sim_rate)
+        with lock:
+            running = store.active_trial()
+            if running is not None:
+                raise HTTPException(409, f"trial {running['id']} is still {running['status']}")
+            trial_id = store.create_trial(req.mode, spec.to_dict())
+            thread = threading.Thread(target=runner.run, args=(trial_id, spec), name=f"trial-{trial_id}", daemon=True)
+            worker["thread"] = thread
+            thread.start()
+        return TrialCreated(id=trial_id, status="pending", slots=spec.slots)
+
+    @app.get("/trials")
+    def list_trials() -> list[dict[str, Any]]:
+        return store.trials()
+
+    @app.get("/trials/{trial_id}")
+    def get_trial(trial_id: int) -> dict[str, Any]:
+        trial = store.trial(trial_id)
+        if trial is None:
+            raise HTTPException(404, f"no trial {trial_id}")
+        return trial
+
+    @app.post("/trials/{trial_id}/abort", dependencies=[Depends(require_token)])
+    def abort_trial(trial_id: int) -> dict[str, Any]:
+        trial = store.trial(trial_id)
+        if trial is None:
+            raise HTTPException(404, f"no trial {trial_id}")
+        if runner.current_trial != trial_id:
+            raise HTTPException(409, f"trial {trial_id} is not running (status {trial['status']})")
+        runner.abort()
+        return {"id": trial_id, "abort": "requested"}
+
+    @app.get("/metrics")
+    def metrics() -> dict[str, Any]:
+        rows = []
+        for p in store.placements():
+            spec = p.pop("spec")
+            rows.append({**p, "participant_seed": json.loads(spec).get("participant_seed")})
+        return summarize(rows)
+
+    @app.get("/export.csv")
+    def export_csv() -> Response:
+        return Response(store.placements_csv(), media_type="text/csv")
+
+    @app.get("/health")
+    def get_health() -> dict[str, Any]:
+        return health()
+
+    return app

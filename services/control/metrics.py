@@ -1,0 +1,143 @@
+"""The paper's metrics, exactly as docs/metrics.md (and DESIGN.md) define them, all in sim time.
+
+Per placement, from what one placement's log recorded:
+- response time = first instant the robot leaves its ready pose (``left_ready``) - t0 (``human_start``)
+- start-to-grab time = instant the gripper has the object secured (``grasp``) - t0
+- idle time = grasp - release
+- prediction error of the last predictive goal before the first definitive action: |dx| and |dy| in
+  cells (predicted cell minus the true object's cell), their euclidean norm in cells, and the
+  euclidean distance in metres from the predicted cell's centre to the true object position (x, y)
+- min human-robot distance during the placement (reported by the simulator; ``None`` when unknown)
+
+Across placements (`summarize`): per mode, mean and median of each time; the improvement of
+preemptive over reactive in percent of the reactive mean; and paired tests (Wilcoxon signed-rank
+and paired t-test, scipy) over placements matched by participant and slot index, overall and per slot.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from statistics import mean, median
+from typing import Any
+
+from scipy import stats
+
+from shared.config import GridConfig
+
+TIMES = ("response_time", "start_to_grab", "idle_time")
+
+
+@dataclass
+class PlacementLog:
+    """What the orchestrator records while one placement runs (sim times)."""
+
+    slot: tuple[int, int]
+    t0: float | None = None
+    t_release: float | None = None
+    t_detect: float | None = None
+    t_left_ready: float | None = None
+    t_grasp: float | None = None
+    t_returned: float | None = None
+    predictive_goals: list[tuple[float, tuple[int, int]]] = field(default_factory=list)
+    t_definitive: float | None = None
+    true_pos: tuple[float, float, float] | None = None
+    min_distance_m: float | None = None
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+    def record(self, name: str, t: float, source: str = "", data: dict | None = None) -> None:
+        self.events.append({"t": t, "name": name, "source": source, "data": data or {}})
+
+    def first(self, attr: str, t: float) -> None:
+        """Set a time attribute once: the first occurrence counts."""
+        if getattr(self, attr) is None:
+            setattr(self, attr, t)
+
+
+def last_predictive_goal(log: PlacementLog) -> tuple[int, int] | None:
+    """The goal of the last predictive action issued before the first definitive action."""
+    cutoff = log.t_definitive if log.t_definitive is not None else math.inf
+    before = [cell for t, cell in log.predictive_goals if t <= cutoff]
+    return before[-1] if before else None
+
+
+def _diff(a: float | None, b: float | None) -> float | None:
+    return None if a is None or b is None else a - b
+
+
+def placement_metrics(log: PlacementLog, grid: GridConfig) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "t0": log.t0, "t_release": log.t_release, "t_detect": log.t_detect, "t_left_ready": log.t_left_ready,
+        "t_grasp": log.t_grasp, "t_returned": log.t_returned,
+        "response_time": _diff(log.t_left_ready, log.t0),
+        "start_to_grab": _diff(log.t_grasp, log.t0),
+        "idle_time": _diff(log.t_grasp, log.t_release),
+        "min_distance_m": log.min_distance_m,
+    }
+    true_cell = None
+    if log.true_pos is not None:
+        out["true_x"], out["true_y"] = log.true_pos[0], log.true_pos[1]
+        true_cell = grid.cell_of(log.true_pos[0], log.true_pos[1])
+        if true_cell is not None:
+            out["true_i"], out["true_j"] = true_cell
+    goal = last_predictive_goal(log)
+    if goal is not None:
+        out["predicted_i"], out["predicted_j"] = goal
+        if true_cell is not None:
+            dx, dy = abs(goal[0] - true_cell[0]), abs(goal[1] - true_cell[1])
+            out.update(pred_dx_cells=float(dx), pred_dy_cells=float(dy), pred_err_cells=math.hypot(dx, dy))
+        if log.true_pos is not None:
+            cx, cy = grid.cell_center(*goal)
+            out["pred_err_m"] = math.hypot(cx - log.true_pos[0], cy - log.true_pos[1])
+    return out
+
+
+def _stats(values: list[float]) -> dict[str, Any]:
+    return {"n": len(values), "mean": mean(values) if values else None,
+            "median": median(values) if values else None}
+
+
+def _paired(a: list[float], b: list[float]) -> dict[str, Any]:
+    """Paired tests of reactive (a) against preemptive (b)."""
+    out: dict[str, Any] = {"n_pairs": len(a), "mean_difference": mean(x - y for x, y in zip(a, b)) if a else None,
+                           "wilcoxon_p": None, "t_test_p": None}
+    if len(a) >= 2 and any(x != y for x, y in zip(a, b)):
+        out["t_test_p"] = float(stats.ttest_rel(a, b).pvalue)
+        out["wilcoxon_p"] = float(stats.wilcoxon(a, b).pvalue)
+    return out
+
+
+def summarize(placements: list[dict[str, Any]]) -> dict[str, Any]:
+    """Metrics by mode over completed placements (rows of the store's placements with a ``mode``)."""
+    done = [p for p in placements if p.get("status") == "done"]
+    by_mode: dict[str, Any] = {}
+    for mode in ("preemptive", "reactive"):
+        rows = [p for p in done if p["mode"] == mode]
+        entry = {"placements": len(rows)}
+        for key in (*TIMES, "pred_dx_cells", "pred_dy_cells", "pred_err_cells", "pred_err_m", "min_distance_m"):
+            entry[key] = _stats([p[key] for p in rows if p.get(key) is not None])
+        by_mode[mode] = entry
+    improvements = {}
+    for key in TIMES:
+        pre, rea = by_mode["preemptive"][key]["mean"], by_mode["reactive"][key]["mean"]
+        improvements[key] = None if pre is None or not rea else 100.0 * (rea - pre) / rea
+    return {"by_mode": by_mode, "improvement_percent": improvements, "paired": _paired_tests(done)}
+
+
+def _paired_tests(done: list[dict[str, Any]]) -> dict[str, Any]:
+    """Pair a reactive and a preemptive placement with the same participant, slot index and slot."""
+    def key(p: dict[str, Any]) -> tuple:
+        return (p.get("participant_seed"), p["idx"], p["slot_i"], p["slot_j"])
+
+    reactive = {key(p): p for p in done if p["mode"] == "reactive"}
+    pairs = [(reactive[key(p)], p) for p in done if p["mode"] == "preemptive" and key(p) in reactive]
+    out: dict[str, Any] = {}
+    for metric in TIMES:
+        usable = [(r[metric], q[metric]) for r, q in pairs if r[metric] is not None and q[metric] is not None]
+        overall = _paired([r for r, _ in usable], [q for _, q in usable])
+        per_slot = {}
+        for slot in sorted({(r["slot_i"], r["slot_j"]) for r, _ in pairs}):
+            sel = [(r[metric], q[metric]) for r, q in pairs
+                   if (r["slot_i"], r["slot_j"]) == slot and r[metric] is not None and q[metric] is not None]
+            per_slot[f"{slot[0]},{slot[1]}"] = _paired([r for r, _ in sel], [q for _, q in sel])
+        out[metric] = {"overall": overall, "per_slot": per_slot}
+    return out

@@ -1,0 +1,175 @@
+"""The SQLite store of trials, placements (with their metrics) and events.
+
+Every write is one transaction, so a trial is never half-written: a placement's row, its metrics and
+its events land together or not at all. On open, trials left `running` or `pending` by a control
+service that died are marked `interrupted` (with the time), never lost.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import sqlite3
+import threading
+import time
+from pathlib import Path
+from typing import Any, Iterable
+
+SCHEMA = """
+CREATE TABLE IF NOT EXISTS trials (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    mode TEXT NOT NULL,
+    status TEXT NOT NULL,            -- pending, running, done, failed, aborted, interrupted
+    spec TEXT NOT NULL,              -- the request, as JSON
+    reason TEXT,
+    created REAL NOT NULL,
+    finished REAL
+);
+CREATE TABLE IF NOT EXISTS placements (
+    trial_id INTEGER NOT NULL REFERENCES trials(id),
+    idx INTEGER NOT NULL,
+    slot_i INTEGER NOT NULL,
+    slot_j INTEGER NOT NULL,
+    status TEXT NOT NULL,            -- done, failed
+    reason TEXT,
+    t0 REAL, t_release REAL, t_detect REAL, t_left_ready REAL, t_grasp REAL, t_returned REAL,
+    response_time REAL, start_to_grab REAL, idle_time REAL,
+    pred_dx_cells REAL, pred_dy_cells REAL, pred_err_cells REAL, pred_err_m REAL,
+    predicted_i INTEGER, predicted_j INTEGER,
+    true_x REAL, true_y REAL, true_i INTEGER, true_j INTEGER,
+    min_distance_m REAL,
+    PRIMARY KEY (trial_id, idx)
+);
+CREATE TABLE IF NOT EXISTS events (
+    trial_id INTEGER NOT NULL REFERENCES trials(id),
+    placement_idx INTEGER,
+    t REAL NOT NULL,
+    name TEXT NOT NULL,
+    source TEXT,
+    data TEXT
+);
+CREATE INDEX IF NOT EXISTS events_by_trial ON events(trial_id, placement_idx);
+"""
+
+METRIC_COLUMNS = (
+    "t0", "t_release", "t_detect", "t_left_ready", "t_grasp", "t_returned",
+    "response_time", "start_to_grab", "idle_time",
+    "pred_dx_cells", "pred_dy_cells", "pred_err_cells", "pred_err_m", "predicted_i", "predicted_j",
+    "true_x", "true_y", "true_i", "true_j", "min_distance_m",
+)
+ACTIVE = ("pending", "running")
+
+
+class Store:
+    """Thread-safe access to one SQLite database file."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.row_factory = sqlite3.Row
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        self._lock = threading.Lock()
+        with self._lock:
+            self._db.executescript(SCHEMA)
+        self.recovered = self._mark_interrupted()
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def _tx(self, statements: Iterable[tuple[str, tuple]]) -> list[int]:
+        ids = []
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                for sql, args in statements:
+                    ids.append(self._db.execute(sql, args).lastrowid)
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+        return ids
+
+    def _query(self, sql: str, args: tuple = ()) -> list[dict[str, Any]]:
+        with self._lock:
+            return [dict(r) for r in self._db.execute(sql, args).fetchall()]
+
+    def _mark_interrupted(self) -> int:
+        rows = self._query("SELECT id FROM trials WHERE status IN (?, ?)", ACTIVE)
+        if rows:
+            self._tx([("UPDATE trials SET status='interrupted', finished=?, "
+                       "reason='the control service stopped while the trial ran' WHERE id=?",
+                       (time.time(), r["id"])) for r in rows])
+        return len(rows)
+
+    # ---- trials -------------------------------------------------------------------------------
+    def create_trial(self, mode: str, spec: dict[str, Any]) -> int:
+        return self._tx([("INSERT INTO trials (mode, status, spec, created) VALUES (?, 'pending', ?, ?)",
+                          (mode, json.dumps(spec), time.time()))])[0]
+
+    def set_status(self, trial_id: int, status: str, reason: str | None = None) -> None:
+        finished = time.time() if status not in ACTIVE else None
+        self._tx([("UPDATE trials SET status=?, reason=COALESCE(?, reason), finished=? WHERE id=?",
+                   (status, reason, finished, trial_id))])
+
+    def active_trial(self) -> dict[str, Any] | None:
+        rows = self._query("SELECT * FROM trials WHERE status IN (?, ?) ORDER BY id", ACTIVE)
+        return self._trial_row(rows[0]) if rows else None
+
+    def trial(self, trial_id: int) -> dict[str, Any] | None:
+        rows = self._query("SELECT * FROM trials WHERE id=?", (trial_id,))
+        if not rows:
+            return None
+        out = self._trial_row(rows[0])
+        out["placements"] = self.placements(trial_id)
+        out["events"] = self.events(trial_id)
+        return out
+
+    def trials(self) -> list[dict[str, Any]]:
+        out = []
+        for row in self._query("SELECT * FROM trials ORDER BY id"):
+            t = self._trial_row(row)
+            t["placements_done"] = self._query(
+                "SELECT COUNT(*) AS n FROM placements WHERE trial_id=? AND status='done'", (row["id"],))[0]["n"]
+            out.append(t)
+        return out
+
+    @staticmethod
+    def _trial_row(row: dict[str, Any]) -> dict[str, Any]:
+        return {**row, "spec": json.loads(row["spec"])}
+
+    # ---- placements and events ----------------------------------------------------------------
+    def add_placement(self, trial_id: int, idx: int, slot: tuple[int, int], status: str,
+                      metrics: dict[str, Any], events: list[dict[str, Any]], reason: str | None = None) -> None:
+        """The placement, its metrics and its events, in one transaction."""
+        cols = ["trial_id", "idx", "slot_i", "slot_j", "status", "reason", *METRIC_COLUMNS]
+        values = [trial_id, idx, slot[0], slot[1], status, reason, *(metrics.get(c) for c in METRIC_COLUMNS)]
+        statements = [(f"INSERT INTO placements ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
+                       tuple(values))]
+        statements += [("INSERT INTO events (trial_id, placement_idx, t, name, source, data) VALUES (?, ?, ?, ?, ?, ?)",
+                        (trial_id, idx, e["t"], e["name"], e.get("source", ""), json.dumps(e.get("data", {}))))
+                       for e in events]
+        self._tx(statements)
+
+    def placements(self, trial_id: int | None = None) -> list[dict[str, Any]]:
+        if trial_id is None:
+            return self._query("SELECT p.*, t.mode, t.spec FROM placements p JOIN trials t ON t.id = p.trial_id "
+                               "ORDER BY p.trial_id, p.idx")
+        return self._query("SELECT * FROM placements WHERE trial_id=? ORDER BY idx", (trial_id,))
+
+    def events(self, trial_id: int) -> list[dict[str, Any]]:
+        rows = self._query("SELECT placement_idx, t, name, source, data FROM events WHERE trial_id=? "
+                           "ORDER BY placement_idx, t", (trial_id,))
+        return [{**r, "data": json.loads(r["data"] or "{}")} for r in rows]
+
+    def placements_csv(self) -> str:
+        rows = self._query("SELECT t.mode, p.* FROM placements p JOIN trials t ON t.id = p.trial_id "
+                           "ORDER BY p.trial_id, p.idx")
+        buf = io.StringIO()
+        cols = ["trial_id", "mode", "idx", "slot_i", "slot_j", "status", "reason", *METRIC_COLUMNS]
+        writer = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+        return buf.getvalue()

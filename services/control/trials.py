@@ -1,0 +1,260 @@
+"""Trial orchestration (no Zenoh): reset the sim, set the planner's mode, run the placements.
+
+`TrialRunner.run` drives one trial through a `Workcell` port (the Zenoh implementation is in
+service.py; an in-process one can drive the same runner in lockstep). Everything the workcell reports
+(trial events, detections, planner status, object truth, robot state, services going offline) is
+handed to `TrialRunner.feed` from any thread; the runner turns it into one `PlacementLog` per
+placement, computes the metrics and stores placement, metrics and events in one transaction.
+
+As in the paper, the person starts each placement only when the robot is back at its ready pose.
+A placement fails (and with it the trial) when the robot is stopped (watchdog or stop request), a
+service goes offline, or it does not finish within ``placement_timeout_s`` of sim time.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from services.control.metrics import PlacementLog, placement_metrics
+from services.control.store import Store
+from shared.config import GridConfig
+from shared.schemas import ObjectDetection, ObjectTruth, PlannerStatus, RobotState, TrialEvent
+
+log = logging.getLogger("handover.control.trials")
+
+#: services whose loss fails a running trial
+CRITICAL_SERVICES = ("robot_sim", "perception", "intent", "planner")
+
+
+@dataclass
+class TrialSpec:
+    mode: str
+    slots: list[tuple[int, int]]
+    participant_seed: int = 0
+    style: dict[str, Any] = field(default_factory=dict)
+    seed: int = 0
+    sim_rate: float = 1.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mode": self.mode, "slots": [list(s) for s in self.slots], "participant_seed": self.participant_seed,
+                "style": self.style, "seed": self.seed, "sim_rate": self.sim_rate}
+
+
+def random_slots(grid: GridConfig, count: int, seed: int) -> list[tuple[int, int]]:
+    """``count`` random cells of the grid, like the paper's 11 random slots."""
+    rng = np.random.default_rng(seed)
+    return [(int(rng.integers(grid.n)), int(rng.integers(grid.m))) for _ in range(count)]
+
+
+class Workcell(Protocol):
+    """What the runner needs from the rest of the system."""
+
+    def reset(self, seed: int, rate: float) -> None: ...
+    def set_mode(self, mode: str) -> None: ...
+    def start_placement(self, cell: tuple[int, int], participant_seed: int, style: dict, seed: int,
+                        placement_id: int) -> dict[str, Any]: ...
+    def stop(self, reason: str) -> None: ...
+    def robot_state(self) -> RobotState | None: ...
+
+
+class TrialFailed(Exception):
+    pass
+
+
+class TrialAborted(Exception):
+    pass
+
+
+class TrialRunner:
+    def __init__(self, workcell: Workcell, store: Store, grid: GridConfig, placement_timeout_s: float = 60.0,
+                 ready_timeout_s: float = 60.0) -> None:
+        self.workcell, self.store, self.grid = workcell, store, grid
+        self.placement_timeout_s = placement_timeout_s
+        self.ready_timeout_s = ready_timeout_s
+        self._inbox: queue.Queue[tuple[str, Any]] = queue.Queue(maxsize=10_000)
+        self._abort = threading.Event()
+        self._interrupted = False
+        self.current_trial: int | None = None
+        self.current_placement: int | None = None
+
+    # ---- inputs (any thread) ------------------------------------------------------------------
+    def feed(self, kind: str, msg: Any) -> None:
+        """Hand over one input: kind is "event", "detection", "planner", "objects" or "lost"."""
+        if self.current_trial is None:
+            return
+        try:
+            self._inbox.put_nowait((kind, msg))
+        except queue.Full:
+            log.warning("trial inbox full: dropped a %s", kind)
+
+    def abort(self, interrupted: bool = False) -> None:
+        """Stop the running trial: ``aborted`` by a user, or ``interrupted`` when the service stops."""
+        self._interrupted = interrupted
+        self._abort.set()
+
+    # ---- the trial ----------------------------------------------------------------------------
+    def run(self, trial_id: int, spec: TrialSpec) -> str:
+        """Run a stored trial to its end; returns the final status (done, failed, aborted)."""
+        self.current_trial = trial_id
+        self._abort.clear()
+        self._drain()
+        try:
+            self.store.set_status(trial_id, "running")
+            self.workcell.reset(seed=spec.seed, rate=spec.sim_rate)
+            self.workcell.set_mode(spec.mode)
+            for idx, slot in enumerate(spec.slots):
+                self.current_placement = idx
+                self._run_placement(trial_id, idx, slot, spec)
+            self.store.set_status(trial_id, "done")
+            return "done"
+        except TrialAborted:
+            self._safe_stop("trial aborted")
+            if self._interrupted:
+                self.store.set_status(trial_id, "interrupted", "the control service stopped while the trial ran")
+                return "interrupted"
+            self.store.set_status(trial_id, "aborted", "aborted by request")
+            return "aborted"
+        except TrialFailed as exc:
+            self._safe_stop(f"trial failed: {exc}")
+            self.store.set_status(trial_id, "failed", str(exc))
+            return "failed"
+        except Exception as exc:
+            log.exception("trial %s crashed", trial_id)
+            self._safe_stop("trial crashed")
+            self.store.set_status(trial_id, "failed", f"{type(exc).__name__}: {exc}")
+            return "failed"
+        finally:
+            self.current_trial = None
+            self.current_placement = None
+
+    def _safe_stop(self, reason: str) -> None:
+        try:
+            self.workcell.stop(reason)
+        except Exception as exc:
+            log.warning("could not stop the robot (%s): %s", reason, exc)
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                self._inbox.get_nowait()
+            except queue.Empty:
+                return
+
+    def _sim_time(self) -> float | None:
+        state = self.workcell.robot_state()
+        return state.t if state is not None else None
+
+    def _wait_ready(self) -> None:
+        deadline = time.monotonic() + self.ready_timeout_s
+        while time.monotonic() < deadline:
+            if self._abort.is_set():
+                raise TrialAborted()
+            self._check_lost()
+            state = self.workcell.robot_state()
+            if state is not None and state.at_ready and not state.holding:
+                return
+            time.sleep(0.02)
+        raise TrialFailed("the robot did not reach its ready pose")
+
+    def _check_lost(self) -> None:
+        try:
+            while True:
+                kind, msg = self._inbox.get_nowait()
+                if kind == "lost" and msg in CRITICAL_SERVICES:
+                    raise TrialFailed(f"service {msg} went offline")
+        except queue.Empty:
+            return
+
+    def _run_placement(self, trial_id: int, idx: int, slot: tuple[int, int], spec: TrialSpec) -> None:
+        self._wait_ready()
+        plog = PlacementLog(slot=slot)
+        self._drain()
+        plan = self.workcell.start_placement(slot, spec.participant_seed, spec.style,
+                                             seed=spec.seed * 1000 + idx, placement_id=idx)
+        if plan.get("cube_pos") is not None:
+            plog.true_pos = tuple(float(v) for v in plan["cube_pos"])
+        started = self._sim_time() or 0.0
+        wall_deadline = time.monotonic() + self.placement_timeout_s / max(spec.sim_rate, 1e-3) + 30.0
+        failure: str | None = None
+        while failure is None:
+            if self._abort.is_set():
+                self._store(trial_id, idx, slot, plog, "failed", "aborted")
+                raise TrialAborted()
+            try:
+                kind, msg = self._inbox.get(timeout=0.05)
+            except queue.Empty:
+                kind, msg = None, None
+            if kind is not None:
+                failure = self._dispatch(plog, kind, msg, idx)
+            if plog.t_returned is not None and plog.t_grasp is not None:
+                break
+            now = self._sim_time()
+            if now is not None and now - started > self.placement_timeout_s:
+                failure = f"placement {idx} did not finish within {self.placement_timeout_s} s of sim time"
+            elif time.monotonic() > wall_deadline:
+                failure = f"placement {idx} did not finish in time (wall clock)"
+        if failure is not None:
+            self._store(trial_id, idx, slot, plog, "failed", failure)
+            raise TrialFailed(failure)
+        self._store(trial_id, idx, slot, plog, "done", None)
+
+    def _store(self, trial_id: int, idx: int, slot: tuple[int, int], plog: PlacementLog, status: str,
+               reason: str | None) -> None:
+        self.store.add_placement(trial_id, idx, slot, status, placement_metrics(plog, self.grid), plog.events, reason)
+
+    def _dispatch(self, plog: PlacementLog, kind: str, msg: Any, idx: int) -> str | None:
+        """Record one input; returns a failure reason when it ends the placement."""
+        if kind == "lost":
+            plog.record("service_lost", self._sim_time() or 0.0, "control", {"service": msg})
+            if msg in CRITICAL_SERVICES:
+                return f"service {msg} went offline"
+            return None
+        if kind == "event":
+            ev: TrialEvent = msg
+            if ev.placement_id not in (None, idx):
+                return None
+            plog.record(ev.event, ev.t, ev.source, ev.data)
+            attr = {"human_start": "t0", "release": "t_release", "left_ready": "t_left_ready",
+                    "grasp": "t_grasp"}.get(ev.event)
+            if attr:
+                plog.first(attr, ev.t)
+            if ev.event == "returned_ready" and plog.t_grasp is not None:
+                plog.first("t_returned", ev.t)
+            if "min_distance_m" in ev.data:
+                d = float(ev.data["min_distance_m"])
+                plog.min_distance_m = d if plog.min_distance_m is None else min(plog.min_distance_m, d)
+            if ev.event == "robot_stopped":
+                return f"robot stopped: {ev.data.get('reason', 'unknown reason')}"
+            return None
+        if kind == "detection":
+            det: ObjectDetection = msg
+            if det.event == "detected" and plog.t_release is not None:
+                if plog.t_detect is None:
+                    plog.record("detected", det.t, "perception", {"cell": det.cell, "pos": det.pos.tolist()})
+                plog.first("t_detect", det.t)
+            return None
+        if kind == "planner":
+            st: PlannerStatus = msg
+            if st.action == "predictive" and st.goal_cell is not None and plog.t_definitive is None:
+                cell = (st.goal_cell[0], st.goal_cell[1])
+                if not plog.predictive_goals or plog.predictive_goals[-1][1] != cell:
+                    plog.record("predictive_goal", st.t, "planner", {"cell": list(cell), "p_hat": st.p_hat})
+                plog.predictive_goals.append((st.t, cell))
+            elif st.action == "definitive" and plog.t_definitive is None:
+                plog.record("definitive", st.t, "planner", {"cell": st.goal_cell})
+                plog.first("t_definitive", st.t)
+            return None
+        if kind == "objects":
+            objs: ObjectTruth = msg
+            if plog.t_release is not None and plog.t_grasp is None:
+                for pos, by_human, by_robot in zip(objs.pos, objs.held_by_human, objs.held_by_robot):
+                    if not by_human and not by_robot and self.grid.cell_of(pos[0], pos[1]) is not None:
+                        plog.true_pos = (float(pos[0]), float(pos[1]), float(pos[2]))
+            return None
+        return None

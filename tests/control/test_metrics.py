@@ -1,0 +1,74 @@
+"""Per-placement metrics follow the paper's definitions; the summary compares modes with paired tests."""
+import math
+
+import pytest
+
+from services.control.metrics import PlacementLog, last_predictive_goal, placement_metrics, summarize
+from shared.config import GridConfig
+
+GRID = GridConfig()
+
+
+def log_with(**kw) -> PlacementLog:
+    log = PlacementLog(slot=(2, 3))
+    for k, v in kw.items():
+        setattr(log, k, v)
+    return log
+
+
+def test_times_are_measured_from_the_human_start_and_the_release():
+    log = log_with(t0=10.0, t_release=11.2, t_detect=11.4, t_left_ready=10.6, t_grasp=13.0, t_returned=15.0)
+    m = placement_metrics(log, GRID)
+    assert m["response_time"] == pytest.approx(0.6)
+    assert m["start_to_grab"] == pytest.approx(3.0)
+    assert m["idle_time"] == pytest.approx(1.8)
+
+
+def test_missing_events_leave_their_metrics_empty_rather_than_invented():
+    m = placement_metrics(log_with(t0=1.0), GRID)
+    assert m["response_time"] is None and m["start_to_grab"] is None and m["idle_time"] is None
+    assert m.get("pred_err_cells") is None
+
+
+def test_prediction_error_uses_the_last_predictive_goal_before_the_definitive_action():
+    x, y = GRID.cell_center(2, 3)
+    log = log_with(t0=0.0, true_pos=(x + 0.01, y - 0.02, 0.0127), t_definitive=2.0,
+                   predictive_goals=[(0.5, (0, 0)), (1.0, (3, 5)), (2.5, (4, 9))])
+    assert last_predictive_goal(log) == (3, 5)
+    m = placement_metrics(log, GRID)
+    assert (m["pred_dx_cells"], m["pred_dy_cells"]) == (1.0, 2.0)
+    assert m["pred_err_cells"] == pytest.approx(math.sqrt(5))
+    cx, cy = GRID.cell_center(3, 5)
+    assert m["pred_err_m"] == pytest.approx(math.hypot(cx - (x + 0.01), cy - (y - 0.02)))
+    assert (m["true_i"], m["true_j"]) == (2, 3)
+
+
+def test_a_reactive_placement_has_no_prediction_error():
+    m = placement_metrics(log_with(t0=0.0, true_pos=(0.6, 0.0, 0.0)), GRID)
+    assert m.get("pred_err_cells") is None and m.get("predicted_i") is None
+
+
+def _row(mode, idx, slot, response, grab, idle):
+    return {"mode": mode, "idx": idx, "slot_i": slot[0], "slot_j": slot[1], "status": "done",
+            "participant_seed": 1, "response_time": response, "start_to_grab": grab, "idle_time": idle}
+
+
+def test_the_summary_reports_means_improvements_and_paired_tests():
+    slots = [(0, 0), (1, 1), (2, 2), (3, 3), (4, 4), (0, 5)]
+    rows = []
+    for k, s in enumerate(slots):
+        rows.append(_row("reactive", k, s, 1.5 + 0.1 * k, 5.0 + 0.2 * k, 3.0 + 0.1 * k))
+        rows.append(_row("preemptive", k, s, 0.5 + 0.05 * k, 4.0 + 0.1 * k, 2.0 + 0.05 * k))
+    out = summarize(rows)
+    assert out["by_mode"]["reactive"]["placements"] == 6
+    rea = out["by_mode"]["reactive"]["start_to_grab"]["mean"]
+    pre = out["by_mode"]["preemptive"]["start_to_grab"]["mean"]
+    assert out["improvement_percent"]["start_to_grab"] == pytest.approx(100 * (rea - pre) / rea)
+    paired = out["paired"]["response_time"]["overall"]
+    assert paired["n_pairs"] == 6 and paired["t_test_p"] < 0.01 and paired["wilcoxon_p"] < 0.05
+    assert set(out["paired"]["idle_time"]["per_slot"]) == {f"{i},{j}" for i, j in slots}
+
+
+def test_failed_placements_do_not_enter_the_summary():
+    rows = [_row("reactive", 0, (0, 0), 1.0, 2.0, 1.0), {**_row("reactive", 1, (0, 1), 9.0, 9.0, 9.0), "status": "failed"}]
+    assert summarize(rows)["by_mode"]["reactive"]["response_time"]["mean"] == 1.0
