@@ -5,8 +5,9 @@
   fails to decode is dropped, logged once per key and reason, and counted in ``dropped``.
 - `Bus.request` sends a request message to a queryable and returns its `Reply`.
 - `Bus.close` undeclares every entity before closing the session, so the interpreter can always
-  exit (NOTES.md: a session closed with callbacks still declared hangs at exit). Never open a bus
-  at import time or before a fork.
+  exit (NOTES.md: a session left open with callbacks declared hangs at exit); buses still open at
+  exit are closed before the interpreter joins its threads. A forked child of a process with open
+  sessions gets a `BusError` instead of a hang: spawn processes, never fork them.
 
 Callbacks run on Zenoh's threads: keep them short (decode, store, enqueue).
 """
@@ -14,8 +15,10 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
 import threading
+import weakref
 from collections import Counter
 from collections.abc import Callable
 from typing import Generic, TypeVar
@@ -28,6 +31,27 @@ from shared.keys import Keys
 from shared.schemas import Message, Reply, SchemaError
 
 log = logging.getLogger("handover.bus")
+
+_open_buses: "weakref.WeakSet[Bus]" = weakref.WeakSet()
+_forked_with_sessions = False
+
+
+def _after_fork_in_child() -> None:
+    # zenoh's runtime threads do not survive fork: a child must not touch (or open) sessions
+    global _forked_with_sessions
+    _forked_with_sessions = _forked_with_sessions or len(_open_buses) > 0
+
+
+def _close_open_buses() -> None:
+    for bus in list(_open_buses):
+        bus.close()
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
+# Runs before the interpreter joins non-daemon threads, unlike atexit: a session left open with a
+# callback declared would otherwise hang the exit forever (NOTES.md).
+if hasattr(threading, "_register_atexit"):
+    threading._register_atexit(_close_open_buses)
 
 M = TypeVar("M", bound=Message)
 
@@ -121,8 +145,11 @@ class Bus:
 
     # ---- lifecycle ----------------------------------------------------------------------------
     def open(self, role: str | None = None, connect_timeout_s: float = 10.0) -> "Bus":
+        if _forked_with_sessions:
+            raise BusError("this process was forked from one with open Zenoh sessions: spawn it instead")
         conf = zenoh_config(self.settings.zenoh, role, connect_timeout_s)
         self._session = zenoh.open(conf)
+        _open_buses.add(self)
         return self
 
     def __enter__(self) -> "Bus":
@@ -137,6 +164,8 @@ class Bus:
     def session(self) -> zenoh.Session:
         if self._session is None:
             raise BusError("bus is not open")
+        if _forked_with_sessions:
+            raise BusError("a Zenoh session cannot be used in a forked child: spawn instead")
         return self._session
 
     @property
@@ -148,6 +177,9 @@ class Bus:
         with self._lock:
             session, self._session = self._session, None
             entities, self._entities = self._entities, []
+        _open_buses.discard(self)
+        if _forked_with_sessions:
+            return  # the parent's session objects are not ours to close
         for ent in reversed(entities):
             try:
                 ent.undeclare()  # type: ignore[attr-defined]
