@@ -112,6 +112,7 @@ class SensingConfig(BaseModel):
 class DetectionConfig(BaseModel):
     """Overhead-camera cube detection (services/perception/detection.py)."""
 
+    source: Literal["camera", "truth"] = Field("camera", description="truth: from sim/objects (no rendering)")
     camera: str = "overhead"
     debounce_frames: int = Field(5, ge=1, description="consecutive resting frames before `detected`")
     clear_frames: int = Field(5, ge=1, description="consecutive empty-spot frames before `cleared`")
@@ -176,6 +177,7 @@ class PlannerConfig(BaseModel):
     dwell_s: float = Field(0.3, ge=0, description="min sim time between two predictive trajectories")
     persist: int = Field(2, ge=1, description="heatmaps in a row a new predictive cell must win")
     retry_s: float = Field(0.1, gt=0, description="retry a blocked motion after this much sim time")
+    status_period_s: float = Field(0.2, gt=0, description="service: re-publish the status this often (wall) while moving")
     # collision model
     human_margin: float = Field(0.03, ge=0, description="safety margin around the person's arm and head, m")
     table_margin: float = Field(0.01, ge=0)

@@ -102,8 +102,6 @@ def build_sphere_model(spacing: float = 1.0) -> SphereModel:
 
 SPHERES = build_sphere_model()
 _FRAME_GROUPS = [(k, np.flatnonzero(SPHERES.frame == k)) for k in range(DOF + 1)]
-_ORDER = np.concatenate([idx for _, idx in _FRAME_GROUPS])
-_UNORDER = np.argsort(_ORDER)
 
 
 def sphere_centres(q: np.ndarray, model: SphereModel = SPHERES) -> np.ndarray:

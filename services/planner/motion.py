@@ -7,6 +7,8 @@ starts from where the running one will be (position and velocity). No Zenoh in h
 """
 from __future__ import annotations
 
+import itertools
+import threading
 import time
 from dataclasses import dataclass
 
@@ -66,8 +68,18 @@ class MotionPlanner:
 
     def __init__(self, cfg: PlannerConfig, ompl=None, stomp_cfg: StompConfig | None = None) -> None:
         self.cfg = cfg
-        self.stomp = Stomp(stomp_cfg or stomp_config(cfg), seed=cfg.seed)
+        self.stomp_cfg = stomp_cfg or stomp_config(cfg)
         self.ompl = ompl
+        self._local = threading.local()
+        self._threads = itertools.count()
+
+    @property
+    def stomp(self) -> Stomp:
+        """One STOMP (and random generator) per planning thread; the first thread's is seeded with cfg.seed."""
+        st = getattr(self._local, "stomp", None)
+        if st is None:
+            st = self._local.stomp = Stomp(self.stomp_cfg, seed=self.cfg.seed + 1000 * next(self._threads))
+        return st
 
     def plan(self, world: World, q0: np.ndarray, qg: np.ndarray, v0: np.ndarray | None = None) -> Motion:
         start = time.perf_counter()

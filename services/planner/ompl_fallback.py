@@ -1,9 +1,10 @@
 """The OMPL fallback: RRTConnect + path simplification in 7-D joint space, in a separate process.
 
 Used when STOMP returns no collision-free trajectory within its budget. The state validity checker
-is the planner's own `World` (the same collision model STOMP optimises against), the motion check
-resolution is 0.5 % of the space's extent (OMPL's 1 % default is ~0.17 rad on the Sawyer: too coarse
-near a person, NOTES.md). ``solve()`` of OMPL's Python bindings holds the GIL for its whole run, so the
+is the planner's own `World` (the same collision model STOMP optimises against); motions are
+checked by a vectorised motion validator every min(0.5 % of the space's extent, 0.02 rad) - the
+same 0.02 rad STOMP's result is checked at (OMPL's 1 % default is ~0.17 rad on the Sawyer: too
+coarse near a person, NOTES.md). ``solve()`` of OMPL's Python bindings holds the GIL for its whole run, so the
 service runs it in a spawn-context worker process (`OmplWorker`): the policy threads never stall.
 OMPL's RNG is seeded once per process before any other OMPL call (reproducible request sequences).
 
@@ -43,9 +44,38 @@ def _seed_ompl(seed: int) -> None:
         _SEEDED = True
 
 
+def _motion_validator_class():
+    from ompl import base as ob
+
+    class VectorisedMotionValidator(ob.MotionValidator):
+        """Validates a straight joint-space motion with `World.path_valid` (densified, vectorised)."""
+
+        def __init__(self, si, world: World, step: float) -> None:
+            super().__init__(si)
+            self.world, self.step = world, step
+
+        def checkMotion(self, s1, s2, *rest) -> bool:  # noqa: N802 (OMPL's name)
+            a = np.fromiter((s1[i] for i in range(DOF)), float, DOF)
+            b = np.fromiter((s2[i] for i in range(DOF)), float, DOF)
+            return self.world.path_valid(np.stack([a, b]), self.step)
+
+    return VectorisedMotionValidator
+
+
+def _VectorisedMotionValidator(si, world: World, step: float):
+    global _MV_CLASS
+    if _MV_CLASS is None:
+        _MV_CLASS = _motion_validator_class()
+    return _MV_CLASS(si, world, step)
+
+
+_MV_CLASS = None
+
+
 def solve_rrtconnect(world: World, q0: np.ndarray, qg: np.ndarray, time_limit: float = 1.0,
                      resolution: float = 0.005, simplify: bool = True, seed: int = 0,
-                     range_: float = 0.0) -> OmplResult:
+                     range_: float = 0.0, simplify_s: float = 0.02,
+                     motion_step: float = 0.02) -> OmplResult:
     """Plan q0 -> qg with RRTConnect (+ simplification) against ``world``; runs in the calling process."""
     _seed_ompl(seed)
     from ompl import base as ob
@@ -66,6 +96,9 @@ def solve_rrtconnect(world: World, q0: np.ndarray, qg: np.ndarray, time_limit: f
     ss.setStateValidityChecker(valid)
     si = ss.getSpaceInformation()
     si.setStateValidityCheckingResolution(resolution)
+    # check each motion in one vectorised call instead of one Python callback per state (~10x faster)
+    validator = _VectorisedMotionValidator(si, world, min(motion_step, resolution * space.getMaximumExtent()))
+    si.setMotionValidator(validator)
     s0, sg = space.allocState(), space.allocState()
     for i in range(DOF):
         s0[i], sg[i] = float(q0[i]), float(qg[i])
@@ -77,12 +110,15 @@ def solve_rrtconnect(world: World, q0: np.ndarray, qg: np.ndarray, time_limit: f
     status = ss.solve(float(time_limit))
     exact = status.getStatus() == ob.PlannerStatus.EXACT_SOLUTION  # bool(status) is true for approximate too
     if not exact:
+        del validator
         return OmplResult(None, status.asString(), time.perf_counter() - start)
     if simplify:
-        ss.simplifySolution(max(0.05, float(time_limit) - (time.perf_counter() - start)))
+        # simplifySolution(t > 0) keeps trying until t is up (simplifyMax, t = 0, takes ~0.1 s here)
+        ss.simplifySolution(simplify_s)
     states = ss.getSolutionPath().getStates()
     path = np.array([[s[i] for i in range(DOF)] for s in states])
     path[0], path[-1] = q0, qg
+    del validator  # kept alive until here: OMPL holds only a raw reference
     return OmplResult(path, status.asString(), time.perf_counter() - start)
 
 

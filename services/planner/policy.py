@@ -16,7 +16,9 @@ can charge it to sim time (``planner.latency_charge``).
   after the detection, with that velocity.
 - `tick` sequences the rest: once the definitive trajectory has run, the return action (to the
   bin, gripper opens, back to ready); stages blocked by the person (goal in collision) are retried
-  every ``retry_s``.
+  every ``retry_s``; every ``retry_s`` the rest of the running motion is checked against the latest
+  skeleton and replanned around the person when they moved into it (a ``stop`` trajectory holds
+  the arm where it is when no way around exists; the action resumes from there).
 
 No stop-and-go storms - the hysteresis, all on sim time:
 1. the paper's tolerance: a new predictive cell within tol of the running goal changes nothing;
@@ -44,8 +46,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.planner.collision import VALID_CLEARANCE, World, densify, human_obstacles
 from services.planner.kinematics import GoalCache, build_goal_cache, solve_ik, top_down_rotation
-from services.planner.motion import MotionPlanner, build_world, sample
+from services.planner.motion import InProcessOmpl, MotionPlanner, build_world, sample
 from shared import arm
 from shared.config import Settings
 from shared.schemas import (HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, PlannerStatus, RobotState,
@@ -80,6 +83,8 @@ class Action:
     trajectory: Trajectory
     remaining: list[Stage] = field(default_factory=list)  # stages still to plan (blocked ones)
     planner: str = ""
+    stages: list[Stage] = field(default_factory=list)  # the stages in the trajectory, in order
+    ends: list[float] = field(default_factory=list)  # their absolute end times
 
     @property
     def end_t(self) -> float:
@@ -93,9 +98,10 @@ class _Decision:
     stages: list[Stage]
     t_in: float
     p_hat: float | None
-    prefix: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # (times, q, gripper) kept from the running one
+    prefix: tuple | None  # (times, q, gripper, stages, ends) kept from the running trajectory
     gen: int
     note: str = ""
+    safety: bool = False  # a replan because the person moved into the path: hold if it fails
 
 
 class ActionManager:
@@ -107,7 +113,8 @@ class ActionManager:
         self.cfg = settings.planner
         self.grid = settings.grid
         self.mode = self.cfg.mode
-        self.motion = motion or MotionPlanner(self.cfg)
+        # default: OMPL in this process (lockstep studies); the service passes the worker process
+        self.motion = motion or MotionPlanner(self.cfg, InProcessOmpl(self.cfg.seed))
         self.goals = goals or build_goal_cache(self.grid, self.cfg.traverse_height, self.cfg.pregrasp_clearance)
         self.clock = clock
         self.lock = threading.RLock()
@@ -226,7 +233,8 @@ class ActionManager:
                 Stage("lift", qt, 0.0, ignore_target=True)]
         act = self.active
         if act is not None and act.kind == "predictive" and act.goal_cell is not None \
-                and self._within_tolerance(act.goal_cell, cell):
+                and self._within_tolerance(act.goal_cell, cell) \
+                and not act.remaining and act.trajectory.kind != "stop":  # it really goes there
             # finish the running predictive motion and continue from its end
             prefix = self._prefix(t + self.cfg.start_latency_s)
             d = self._decide("definitive", cell, pick, t, None, "continue from predictive", prefix)
@@ -257,7 +265,17 @@ class ActionManager:
                 prefix = self._prefix(t + self.cfg.start_latency_s)
                 d = self._decide(act.kind, act.goal_cell, act.remaining, t, None, "retry blocked stage", prefix)
             elif t < act.end_t:
-                return []
+                # the person may have moved into the rest of the running motion: replan around them
+                if not retry or act.trajectory.kind == "stop" or self.skeleton is None:
+                    return []
+                self._retry_t = t
+                t_from = t + self.cfg.start_latency_s
+                if not self._person_blocks(act, t_from):
+                    return []
+                self._count("person_in_path")
+                unfinished = [st for st, e in zip(act.stages, act.ends) if e > t_from] + act.remaining
+                d = self._decide(act.kind, act.goal_cell, unfinished, t, None, "replan: person in the path")
+                d.safety = True
             elif act.kind == "definitive":
                 if not retry:
                     return []
@@ -286,10 +304,24 @@ class ActionManager:
     def _execute(self, d: _Decision) -> list[Output]:
         """Plan a decision (callers hold no lock: the other thread keeps deciding meanwhile) and
         commit it only if no newer decision superseded it."""
+        try:
+            return self._plan_and_commit(d)
+        except Exception:
+            with self.lock:
+                if d.gen == self.gen:  # never leave the manager busy forever
+                    self.busy = None
+                    self._pending_goal = None
+                    self._retry_t = d.t_in
+                self._count("planning_errors")
+            log.exception("planning %s failed", d.kind)
+            return [Output(self._status(d.t_in, d.kind, d.goal_cell, d.p_hat, note="planning error"),
+                           available_t=d.t_in)]
+
+    def _plan_and_commit(self, d: _Decision) -> list[Output]:
         with self.lock:
             t_start = d.t_in + self.cfg.start_latency_s
             if d.prefix is not None:
-                times0, q0s, g0 = d.prefix
+                times0, q0s, g0 = d.prefix[:3]
                 q_start, v_start = q0s[-1], np.zeros(7)
                 t_start = float(times0[-1])
             else:
@@ -300,10 +332,10 @@ class ActionManager:
             # grasp, close and lift: the target is in the gripper and the gripper body reaches within
             # a few mm of the table (the fingers straddle the cube), so no table margin there
             world_free = build_world(self.cfg, self.grid.table_z, self.skeleton, None)
-            world_free.table_margin = 0.0
+            world_free.table_margin = -VALID_CLEARANCE  # contact-free, without the usual 5 mm
         wall0 = self.clock()
         seg_t, seg_q, seg_g, planned, planners, blocked_note = [], [], [], 0, set(), ""
-        q, v, gripper = q_start, v_start, (float(g0[-1]) if g0 is not None else self._gripper_now())
+        q, v, gripper = q_start, v_start, (float(g0[-1]) if g0 is not None else self._gripper_now(t_start))
         for stage in d.stages:
             if stage.dwell_s > 0:
                 k = 5
@@ -337,11 +369,24 @@ class ActionManager:
                 else self.cfg.start_latency_s
             available = d.t_in + charge
             planner = "+".join(sorted(planners))
+            if planned == 0 and d.safety:
+                # the person is in the way and no way around exists now: hold, retry from there
+                self._count("holds")
+                g = self._gripper_now(t_start)
+                traj = Trajectory(t=d.t_in, id=f"stop-{next(self._ids)}", kind="stop", goal_cell=d.goal_cell,
+                                  times=np.array([t_start, t_start + 0.5]), q=np.stack([q_start, q_start]),
+                                  gripper=np.array([g, g]), stage="hold")
+                self.active = Action(d.kind, d.goal_cell, traj, d.stages, "", [], [])
+                self._retry_t = d.t_in
+                return [Output(self._status(d.t_in, d.kind, d.goal_cell, None, traj.id, "",
+                                            f"hold: person in the path; {blocked_note}"), traj, available, wall)]
             if planned == 0:
                 self._count("blocked")
                 if d.prefix is not None and self.active is not None:
                     # the running motion goes on as it is; it becomes this action's first part
-                    self.active = Action(d.kind, d.goal_cell, self.active.trajectory, d.stages, self.active.planner)
+                    act = self.active
+                    self.active = Action(d.kind, d.goal_cell, act.trajectory, d.stages, act.planner,
+                                         act.stages, act.ends)
                     if d.kind == "definitive":
                         self._definitive_pending = False
                 if d.kind == "predictive":
@@ -353,12 +398,15 @@ class ActionManager:
                 return [Output(self._status(d.t_in, d.kind, d.goal_cell, d.p_hat, note=f"blocked {blocked_note}"),
                                available_t=available, planning_wall_s=wall)]
             times, qs, gs = self._concat(t_start, seg_t, seg_q, seg_g, d.prefix)
+            stages = (list(d.prefix[3]) if d.prefix is not None else []) + d.stages[:planned]
+            ends = (list(d.prefix[4]) if d.prefix is not None else []) + list(t_start + np.cumsum([st[-1] for st in seg_t]))
             if self.cfg.latency_charge == "wall" and wall > self.cfg.start_latency_s and d.prefix is None \
                     and (self.active is None or self.active.end_t <= t_start):
-                times = times + (wall - self.cfg.start_latency_s)  # at rest: start when the plan exists
+                shift = wall - self.cfg.start_latency_s  # at rest: start when the plan exists
+                times, ends = times + shift, [e + shift for e in ends]
             traj = Trajectory(t=d.t_in, id=f"{d.kind}-{next(self._ids)}", kind=d.kind, goal_cell=d.goal_cell,
                               times=times, q=qs, gripper=gs, stage=self._stage_name(d, planned))
-            self.active = Action(d.kind, d.goal_cell, traj, d.stages[planned:], planner)
+            self.active = Action(d.kind, d.goal_cell, traj, d.stages[planned:], planner, stages, ends)
             if d.kind == "definitive":
                 self._definitive_pending = False
             if d.kind == "predictive":
@@ -389,15 +437,17 @@ class ActionManager:
         act = self.active
         if act is None:
             q, _ = self._state_at(t_from)
-            return np.array([t_from]), q[None], np.array([self._gripper_now()])
+            return np.array([t_from]), q[None], np.array([self._gripper_now(t_from)]), [], []
         tr = act.trajectory
+        kept = [(s, e) for s, e in zip(act.stages, act.ends) if e > t_from]
+        stages, ends = [s for s, _ in kept], [e for _, e in kept]
         if t_from >= tr.times[-1]:
-            return np.array([t_from]), tr.q[-1:].copy(), tr.gripper[-1:].copy()
+            return np.array([t_from]), tr.q[-1:].copy(), tr.gripper[-1:].copy(), stages, ends
         q, _ = sample(tr.times, tr.q, t_from)
         keep = tr.times > t_from
-        g = float(np.interp(t_from, tr.times, tr.gripper))
+        g = self._gripper_now(t_from)
         return (np.concatenate([[t_from], tr.times[keep]]), np.concatenate([q[None], tr.q[keep]]),
-                np.concatenate([[g], tr.gripper[keep]]))
+                np.concatenate([[g], tr.gripper[keep]]), stages, ends)
 
     def _state_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Where the arm will be at sim time t: on the running trajectory, else the measured state."""
@@ -412,10 +462,28 @@ class ActionManager:
             return np.asarray(self.robot.q, float).copy(), np.zeros(7)
         return arm.READY_Q.copy(), np.zeros(7)
 
-    def _gripper_now(self) -> float:
+    def _gripper_now(self, t: float) -> float:
+        """The commanded opening at sim time t (a waypoint's command applies from its time on)."""
         if self.active is not None:
-            return float(self.active.trajectory.gripper[-1])
+            tr = self.active.trajectory
+            k = max(0, int(np.searchsorted(tr.times, t, side="right")) - 1)
+            return float(tr.gripper[k])
         return float(self.robot.gripper) if self.robot is not None else 1.0
+
+    def _person_blocks(self, act: Action, t_from: float) -> bool:
+        """Whether the rest of the running trajectory comes closer to the person (latest skeleton)
+        than half the safety margin. A path that starts closer already may not get closer still, so
+        a person who reached towards the robot does not cause a replanning storm."""
+        tr = act.trajectory
+        keep = tr.times > t_from
+        if not keep.any():
+            return False
+        q0, _ = sample(tr.times, tr.q, t_from)
+        path = np.concatenate([q0[None], tr.q[keep]])
+        world = World(table_z=-1e3).with_obstacles(
+            *human_obstacles(self.skeleton, 0.5 * self.cfg.human_margin))
+        c = world.clearance(densify(path, 0.02))
+        return bool(c.min() < min(0.0, c[0] - VALID_CLEARANCE))
 
     def _goals_at(self, cell, pos) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Traversal, pre-grasp and grasp joint goals at the detected cube, seeded from the cell's cache."""
@@ -445,11 +513,20 @@ class ActionManager:
     def _count(self, name: str) -> None:
         self.counters[name] = self.counters.get(name, 0) + 1
 
+    def keepalive(self, t: float) -> list[Output]:
+        """The current status while an action runs (it also feeds the simulator's watchdog)."""
+        with self.lock:
+            act = self.active
+            if act is None or t > act.end_t:
+                return []
+            return [Output(self._status(t, act.kind, act.goal_cell, None, act.trajectory.id, act.planner, "running"),
+                           available_t=t)]
+
     def snapshot(self) -> dict:
         with self.lock:
             return {"mode": self.mode, "action": None if self.active is None else self.active.kind,
                     "goal_cell": None if self.active is None else self.active.goal_cell,
-                    "counters": dict(self.counters)}
+                    "policy_counters": dict(self.counters)}
 
 
 class PolicyThreads:
@@ -457,11 +534,14 @@ class PolicyThreads:
 
     The heatmap thread handles only the newest heatmap (older ones are counted as skipped); the
     detection thread handles detections in order and ticks the sequencing every ``tick_s`` of wall
-    time with the newest robot state's sim time.
+    time with the newest robot state's sim time; while an action runs it re-publishes the status
+    every ``planner.status_period_s`` (wall), which also keeps the simulator's watchdog fed.
     """
 
     def __init__(self, manager: ActionManager, publish: Callable[[Output], None], tick_s: float = 0.02) -> None:
         self.manager = manager
+        self.status_period_s = manager.cfg.status_period_s
+        self._last_status = -np.inf
         self.publish = publish
         self.tick_s = tick_s
         self._heatmap: Heatmap | None = None
@@ -533,6 +613,11 @@ class PolicyThreads:
                     self._emit(self.manager.on_detection(msg))
                 robot = self.manager.robot
                 if robot is not None:
-                    self._emit(self.manager.tick(robot.t))
+                    outs = self.manager.tick(robot.t)
+                    if not outs and time.monotonic() - self._last_status >= self.status_period_s:
+                        outs = self.manager.keepalive(robot.t)
+                    if outs:
+                        self._last_status = time.monotonic()
+                    self._emit(outs)
             except Exception:
                 log.exception("definitive step failed")

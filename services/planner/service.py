@@ -33,6 +33,7 @@ class PlannerService(Service):
         bus.subscribe(self.keys.object_detection, ObjectDetection, self.threads.put_detection)
         bus.queryable(self.keys.planner_mode, ModeRequest, self._on_mode)
         self.threads.start()
+        self.ready = True
 
     def _on_heatmap(self, msg: Heatmap) -> None:
         self.counters.inc("heatmaps")
@@ -59,8 +60,9 @@ class PlannerService(Service):
 
     def status(self) -> dict[str, Any]:
         manager = getattr(self, "manager", None)
-        if manager is None:
-            return {}
+        if manager is None or not getattr(self, "ready", False):
+            return {"ready": False}
         snap = manager.snapshot()
+        snap["ready"] = True
         snap["skipped_heatmaps"] = self.threads.skipped_heatmaps
         return snap

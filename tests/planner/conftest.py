@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from services.planner.kinematics import build_goal_cache
-from shared.config import GridConfig, Settings
+from shared.config import GridConfig
 from shared.schemas import HumanSkeleton
 
 
@@ -20,8 +20,3 @@ def reaching_person(palm=(0.70, -0.05, 0.12), elbow=(0.90, -0.12, 0.15), shoulde
 @pytest.fixture(scope="session")
 def goals():
     return build_goal_cache(GridConfig(), 0.20, 0.05)
-
-
-@pytest.fixture
-def planner_settings() -> Settings:
-    return Settings(planner={"ompl_process": False})

@@ -1,0 +1,185 @@
+"""Planner benchmark: our STOMP versus OMPL RRTConnect + simplification on the same 100 queries.
+
+Queries: random cell-to-cell traversals (traversal poses 0.20 m above the 5 x 10 grid) with a
+person's right arm reaching low over the far half of the table (the same scene as the tests);
+cells whose traversal pose collides with the arm are left out. Both planners use the same collision
+model and the same acceptance check (dense, 0.02 rad, 5 mm clearance), and both results are timed
+under the same joint velocity limits: STOMP's trajectory as it comes, OMPL's simplified path spaced
+along its arc length with a minimum-jerk profile (``ompl``) and, in addition, after the fallback's
+corner smoothing (``ompl+smooth``, what the planner would execute).
+
+Metrics per planner: planning wall time p50/p99 (ms, this process, one thread), success rate,
+joint path length (rad, sum of |dq| norms), TCP path length (m), duration (s), peak jerk (rad/s^3,
+max over joints and time of the third derivative of a clamped cubic spline through the timed
+waypoints). Run: ``.venv/bin/python -m bench.planner [--queries 100] [--seed 0]``; writes
+bench/results/planner.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from services.planner.collision import World, human_obstacles
+from services.planner.kinematics import build_goal_cache, tcp_pose
+from services.planner.ompl_fallback import resample_arclength, smooth_path, solve_rrtconnect
+from services.planner.stomp import Stomp, StompConfig, required_duration
+from shared.config import GridConfig
+from shared.schemas import HumanSkeleton
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def scene() -> World:
+    skel = HumanSkeleton(t=0.0, palm=np.array([0.70, -0.05, 0.12]), elbow=np.array([0.90, -0.12, 0.15]),
+                         shoulder=np.array([1.10, -0.20, 0.38]), head_pos=np.array([1.15, 0.0, 0.55]),
+                         head_quat=np.array([0.0, 0.0, 0.0, 1.0]))
+    return World(table_z=0.0).with_obstacles(*human_obstacles(skel, 0.03))
+
+
+def queries(world: World, n: int, seed: int):
+    cache = build_goal_cache(GridConfig(), 0.20, 0.05)
+    q = cache.q["traverse"]
+    cells = [(i, j) for i in range(q.shape[0]) for j in range(q.shape[1]) if world.is_valid(q[i, j])]
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        a, b = rng.choice(len(cells), 2, replace=False)
+        out.append((cells[a], cells[b], q[cells[a]], q[cells[b]]))
+    return out
+
+
+def peak_jerk(times: np.ndarray, path: np.ndarray) -> float:
+    spline = CubicSpline(times, path, bc_type="clamped")
+    return float(np.abs(spline(times[:-1] + 1e-9, 3)).max())
+
+
+def metrics(world: World, path: np.ndarray, duration: float) -> dict:
+    times = np.linspace(0.0, duration, len(path))
+    _, p = tcp_pose(path)
+    return {
+        "valid": bool(world.path_valid(path)),
+        "joint_length": float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()),
+        "tcp_length": float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()),
+        "duration": float(duration),
+        "peak_jerk": peak_jerk(times, path),
+    }
+
+
+def summarise(rows: list[dict]) -> dict:
+    wall = np.array([r["wall_s"] for r in rows]) * 1e3
+    ok = [r for r in rows if r["success"]]
+    med = (lambda k: float(np.median([r[k] for r in ok]))) if ok else (lambda k: float("nan"))
+    return {
+        "n": len(rows), "success_rate": len(ok) / len(rows),
+        "time_ms_p50": float(np.percentile(wall, 50)), "time_ms_p99": float(np.percentile(wall, 99)),
+        "joint_length_rad_median": med("joint_length"), "tcp_length_m_median": med("tcp_length"),
+        "duration_s_median": med("duration"), "peak_jerk_median": med("peak_jerk"),
+        "peak_jerk_p90": float(np.percentile([r["peak_jerk"] for r in ok], 90)) if ok else float("nan"),
+    }
+
+
+def action_timings(seed: int, n: int = 30) -> dict:
+    """Planning wall time of whole actions from the ready pose: predictive, definitive, return."""
+    from services.planner.motion import InProcessOmpl, MotionPlanner
+    from services.planner.policy import ActionManager
+    from shared import arm
+    from shared.config import Settings
+    from shared.schemas import Heatmap, ObjectDetection, RobotState
+
+    settings = Settings(planner={"ompl_process": False})
+    cache = build_goal_cache(settings.grid, settings.planner.traverse_height, settings.planner.pregrasp_clearance)
+    rng = np.random.default_rng(seed)
+    pred, defi, ret = [], [], []
+    for k in range(n):
+        m = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()), cache)
+        m.on_robot_state(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7), holding=True))
+        cell = [int(rng.integers(settings.grid.n)), int(rng.integers(settings.grid.m))]
+        p = np.zeros(settings.grid.shape, np.float32)
+        p[tuple(cell)] = 0.8
+        (o,) = m.on_heatmap(Heatmap(t=1.0, p=p, p_bar=p, p_hat=0.8, cell=cell))
+        pred.append(o.planning_wall_s)
+        m2 = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()), cache)
+        m2.on_robot_state(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7), holding=True))
+        x, y = settings.grid.cell_center(*cell)
+        (o,) = m2.on_detection(ObjectDetection(t=1.0, detected=True, event="detected",
+                                               pos=np.array([x, y, 0.0127]), cell=cell))
+        defi.append(o.planning_wall_s)
+        (o,) = m2.tick(o.trajectory.times[-1] + 0.01)
+        ret.append(o.planning_wall_s)
+    ms = lambda v, q: float(np.percentile(np.array(v) * 1e3, q))  # noqa: E731
+    return {"n": n, "predictive_ms_p50": ms(pred, 50), "predictive_ms_p99": ms(pred, 99),
+            "definitive_ms_p50": ms(defi, 50), "definitive_ms_p99": ms(defi, 99),
+            "return_ms_p50": ms(ret, 50), "return_ms_p99": ms(ret, 99)}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--queries", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ompl-time", type=float, default=1.0)
+    args = ap.parse_args(argv)
+    world = scene()
+    qs = queries(world, args.queries, args.seed)
+    cfg = StompConfig()
+    stomp = Stomp(cfg, seed=args.seed)
+    rows: dict[str, list[dict]] = {"stomp": [], "ompl": [], "ompl+smooth": []}
+    seeds_free = 0
+    for a, b, q0, qg in qs:
+        t0 = time.perf_counter()
+        res = stomp.solve(world, q0, qg)
+        wall = time.perf_counter() - t0
+        seeds_free += res.seed_valid
+        m = metrics(world, res.path, res.duration)
+        rows["stomp"].append({"from": a, "to": b, "wall_s": wall, "success": res.collision_free and m["valid"],
+                              "iterations": res.iterations, **m})
+        t0 = time.perf_counter()
+        o = solve_rrtconnect(world, q0, qg, args.ompl_time, resolution=0.005, seed=args.seed)
+        wall = time.perf_counter() - t0
+        if o.path is None:
+            for key in ("ompl", "ompl+smooth"):
+                rows[key].append({"from": a, "to": b, "wall_s": wall, "success": False, "peak_jerk": np.nan})
+            continue
+        raw = resample_arclength(o.path, cfg.n_waypoints, "minjerk")
+        m = metrics(world, raw, required_duration(raw, cfg.velocity_scale, cfg.min_duration))
+        rows["ompl"].append({"from": a, "to": b, "wall_s": wall, "success": m["valid"], **m})
+        t1 = time.perf_counter()
+        sm = smooth_path(world, o.path, cfg.n_waypoints)
+        wall_s = wall + time.perf_counter() - t1
+        m = metrics(world, sm, required_duration(sm, cfg.velocity_scale, cfg.min_duration))
+        rows["ompl+smooth"].append({"from": a, "to": b, "wall_s": wall_s, "success": m["valid"], **m})
+    summary = {k: summarise(v) for k, v in rows.items()}
+    out = {"queries": len(qs), "seed": args.seed, "stomp_seed_already_valid": seeds_free,
+           "summary": summary, "rows": rows,
+           "note": "2-core shared machine; wall times in one Python thread; OMPL validity checks are Python callbacks"}
+    header = f"{'planner':<12} {'success':>8} {'p50 ms':>8} {'p99 ms':>8} {'joint rad':>10} {'tcp m':>7} " \
+             f"{'dur s':>6} {'jerk med':>10} {'jerk p90':>10}"
+    print(f"{len(qs)} traversal queries around a person's arm ({seeds_free} with an already valid STOMP seed)")
+    print(header)
+    for k, s in summary.items():
+        print(f"{k:<12} {s['success_rate']:>8.2f} {s['time_ms_p50']:>8.1f} {s['time_ms_p99']:>8.1f} "
+              f"{s['joint_length_rad_median']:>10.2f} {s['tcp_length_m_median']:>7.2f} {s['duration_s_median']:>6.2f} "
+              f"{s['peak_jerk_median']:>10.1f} {s['peak_jerk_p90']:>10.1f}")
+    hard = [r for r in rows["stomp"] if r["iterations"] > 0]
+    if hard:
+        w = np.array([r["wall_s"] for r in hard]) * 1e3
+        print(f"STOMP on the {len(hard)} queries whose seed collides: p50 {np.median(w):.1f} ms, "
+              f"p99 {np.percentile(w, 99):.1f} ms, success {np.mean([r['success'] for r in hard]):.2f}")
+        out["stomp_hard"] = {"n": len(hard), "time_ms_p50": float(np.median(w)),
+                             "time_ms_p99": float(np.percentile(w, 99))}
+    out["actions"] = action_timings(args.seed)
+    a = out["actions"]
+    print(f"whole actions (ActionManager, no person): predictive p50 {a['predictive_ms_p50']:.1f} ms, "
+          f"definitive (4 motions + close) p50 {a['definitive_ms_p50']:.1f} ms / p99 {a['definitive_ms_p99']:.1f} ms, "
+          f"return (2 motions + drop) p50 {a['return_ms_p50']:.1f} ms")
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "planner.json").write_text(json.dumps(out, indent=1, default=lambda x: x if not isinstance(x, tuple) else list(x)))
+    return out
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,74 @@
+"""The OMPL fallback: takes over when STOMP fails, returns a valid path, never stalls the caller."""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from services.planner.collision import World
+from services.planner.motion import InProcessOmpl, MotionPlanner
+from services.planner.ompl_fallback import OmplWorker
+from services.planner.stomp import StompConfig, quintic_seed
+from shared import arm
+from shared.config import PlannerConfig
+
+
+def _wall_problem(goals):
+    """Traversal across a wall of spheres standing over the grid (x >= 0.5 m, up to 0.45 m high)."""
+    sph = np.array([[x, 0.0, z] for x in np.arange(0.50, 1.1, 0.08) for z in np.arange(0.0, 0.45, 0.08)])
+    world = World().with_obstacles(spheres=sph, sphere_r=np.full(len(sph), 0.06))
+    return world, goals.goal("traverse", (3, 1)), goals.goal("traverse", (3, 8))
+
+
+def test_ompl_takes_over_when_stomp_finds_no_collision_free_path(goals):
+    world, q0, qg = _wall_problem(goals)
+    assert world.is_valid(q0) and world.is_valid(qg)
+    assert not world.path_valid(quintic_seed(q0, qg, 32, 1.0))
+    planner = MotionPlanner(PlannerConfig(ompl_time_s=5.0), InProcessOmpl(seed=3),
+                            StompConfig(max_iterations=3, time_budget_s=None))
+    m = planner.plan(world, q0, qg)
+    assert m.stomp is not None and not m.stomp.collision_free  # STOMP's budget was not enough
+    assert m.planner == "ompl" and m.collision_free
+    assert world.path_valid(m.path, resolution=0.005, min_clearance=0.0)
+    np.testing.assert_allclose(m.path[0], q0)
+    np.testing.assert_allclose(m.path[-1], qg)
+    speed = np.abs(np.diff(m.path, axis=0)) / np.diff(m.times)[:, None]
+    assert np.all(speed <= arm.MAX_VELOCITY * (1 + 1e-9))
+    # the smoothed fallback path starts and ends at rest (minimum-jerk spacing along its arc length)
+    assert np.abs(m.path[1] - m.path[0]).max() < 0.05 * np.abs(qg - q0).max()
+
+
+def test_a_blocked_goal_fails_fast_without_planning(goals):
+    world = World().with_obstacles(spheres=[[*goals.tcp_target("traverse", 0.61, 0.0)[:2], 0.2]], sphere_r=[0.1])
+    q0 = goals.goal("traverse", (0, 0))
+    qg = goals.goal("traverse", (2, 5))
+    m = MotionPlanner(PlannerConfig(), InProcessOmpl()).plan(world, q0, qg)
+    assert not m.collision_free and m.planner == "none" and m.note == "goal in collision"
+
+
+@pytest.mark.slow
+def test_ompl_runs_in_a_worker_process_and_does_not_stall_other_threads(goals):
+    world, q0, qg = _wall_problem(goals)
+    worker = OmplWorker(seed=1)
+    try:
+        worker.warm_up()
+        ticks = []
+        stop = threading.Event()
+
+        def ticker():
+            while not stop.is_set():
+                ticks.append(time.perf_counter())
+                time.sleep(0.002)
+
+        th = threading.Thread(target=ticker)
+        th.start()
+        res = worker.solve(world, q0, qg, time_limit=5.0)
+        stop.set()
+        th.join()
+        assert res.path is not None and world.path_valid(res.path, resolution=0.01, min_clearance=0.0)
+        gaps = np.diff(ticks)
+        assert len(ticks) > 5 and gaps.max() < 0.1  # the solve never held this process's GIL
+    finally:
+        worker.close()

@@ -1,0 +1,289 @@
+"""The preemptive policy on scripted heatmap and detection sequences, and the reactive baseline."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from services.planner.kinematics import tcp_pose
+from services.planner.motion import InProcessOmpl, MotionPlanner, sample
+from services.planner.policy import ActionManager, PolicyThreads
+from shared import arm
+from shared.config import Settings
+from shared.schemas import Heatmap, ObjectDetection, RobotState
+from tests.planner.conftest import reaching_person
+
+
+def heatmap(t, cell, p_hat, shape=(5, 10)):
+    p = np.zeros(shape, np.float32)
+    p[tuple(cell)] = p_hat
+    return Heatmap(t=t, p=p, p_bar=p, p_hat=p_hat, cell=list(cell))
+
+
+def detection(settings, t, cell, event="detected"):
+    x, y = settings.grid.cell_center(*cell)
+    return ObjectDetection(t=t, detected=True, event=event, pos=np.array([x + 0.01, y - 0.01, 0.0127]),
+                           cell=list(cell))
+
+
+def make_manager(goals, mode="preemptive", **planner):
+    settings = Settings(planner={"mode": mode, "ompl_process": False, **planner})
+    m = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()), goals)
+    m.on_robot_state(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7), holding=False))
+    return m, settings
+
+
+def trajectories(outs):
+    return [o.trajectory for o in outs if o.trajectory is not None]
+
+
+def test_predictive_then_definitive_preempts_a_goal_outside_tolerance(goals):
+    m, s = make_manager(goals)
+    (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (2, 3), 0.6)))
+    assert pred.kind == "predictive" and pred.goal_cell == [2, 3] and pred.stage == "traversal"
+    assert pred.times[0] == pytest.approx(1.0 + s.planner.start_latency_s)
+    np.testing.assert_allclose(pred.q[-1], goals.goal("traverse", (2, 3)))
+    outs = m.on_detection(detection(s, 1.3, (2, 8)))  # 5 y-cells away: outside tolerance
+    (defi,) = trajectories(outs)
+    assert defi.kind == "definitive" and defi.goal_cell == [2, 8]
+    assert defi.stage == "traversal+pregrasp+grasp+close+lift"
+    assert outs[0].status.note == "preempt predictive"
+    # it starts where the running predictive motion is at the start time
+    q_then, _ = sample(pred.times, pred.q, defi.times[0])
+    np.testing.assert_allclose(defi.q[0], q_then, atol=1e-12)
+    # and it grasps the detected cube: the TCP at the cube's position
+    _, p = tcp_pose(defi.q)
+    grasp = np.argmin(p[:, 2])
+    np.testing.assert_allclose(p[grasp], [s.grid.cell_center(2, 8)[0] + 0.01, s.grid.cell_center(2, 8)[1] - 0.01,
+                                          0.0127], atol=1e-3)
+    assert defi.gripper[0] == 1.0 and defi.gripper[-1] == 0.0
+
+
+def test_definitive_finishes_a_predictive_goal_within_tolerance_and_continues_from_it(goals):
+    m, s = make_manager(goals)
+    (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (2, 3), 0.6)))
+    outs = m.on_detection(detection(s, 1.3, (3, 5)))  # 1 x-cell, 2 y-cells: within tolerance
+    (defi,) = trajectories(outs)
+    assert outs[0].status.note == "continue from predictive"
+    assert "traversal" not in defi.stage
+    # the running predictive motion is kept unchanged up to its end, then the pick follows
+    t0 = defi.times[0]
+    keep = pred.times > t0
+    n = keep.sum()
+    np.testing.assert_allclose(defi.times[1:n + 1], pred.times[keep])
+    np.testing.assert_allclose(defi.q[1:n + 1], pred.q[keep])
+    assert defi.times[-1] > pred.times[-1]
+
+
+def test_reactive_mode_makes_no_motion_before_the_detection(goals):
+    m, s = make_manager(goals, mode="reactive")
+    outs = []
+    for k in range(60):
+        outs += m.on_heatmap(heatmap(0.5 + k / 30, (2, 3), 0.95))
+        outs += m.tick(0.5 + k / 30)
+    assert trajectories(outs) == []
+    (defi,) = trajectories(m.on_detection(detection(s, 2.6, (2, 3))))
+    assert defi.kind == "definitive" and defi.stage.startswith("traversal")
+    np.testing.assert_allclose(defi.q[0], arm.READY_Q)
+
+
+def test_same_motions_and_speed_limits_in_both_modes(goals):
+    traj = {}
+    for mode in ("preemptive", "reactive"):
+        m, s = make_manager(goals, mode=mode)
+        (traj[mode],) = trajectories(m.on_detection(detection(s, 1.0, (1, 6))))
+    np.testing.assert_allclose(traj["preemptive"].q, traj["reactive"].q)
+    np.testing.assert_allclose(traj["preemptive"].times, traj["reactive"].times)
+
+
+def test_preempting_keeps_position_and_velocity_continuous(goals):
+    m, s = make_manager(goals, dwell_s=0.2, persist=2)
+    (first,) = trajectories(m.on_heatmap(heatmap(1.0, (0, 0), 0.6)))
+    assert trajectories(m.on_heatmap(heatmap(1.3, (4, 9), 0.6))) == []  # not yet persistent
+    (second,) = trajectories(m.on_heatmap(heatmap(1.33, (4, 9), 0.6)))
+    t_switch = second.times[0]
+    q_old, v_old = sample(first.times, first.q, t_switch)
+    assert np.abs(v_old).max() > 0.1  # really mid-motion
+    np.testing.assert_allclose(second.q[0], q_old, atol=1e-12)
+    v_new = (second.q[1] - second.q[0]) / (second.times[1] - second.times[0])
+    np.testing.assert_allclose(v_new, v_old, atol=0.1 * np.abs(v_old).max())
+
+
+def test_a_flickering_heatmap_causes_no_stop_and_go_storm(goals):
+    m, s = make_manager(goals)
+    sent = []
+    for k in range(90):  # 3 s at 30 Hz, argmax jumping between opposite corners every frame
+        cell = (0, 0) if k % 2 == 0 else (4, 9)
+        sent += trajectories(m.on_heatmap(heatmap(1.0 + k / 30, cell, 0.7)))
+    assert len(sent) == 1  # the first guess; a cell that never persists never preempts
+    sent = []
+    for k in range(90):  # the guess moves steadily one cell every 0.1 s: dwell bounds the replans
+        cell = (2, min(9, k // 3))
+        sent += trajectories(m.on_heatmap(heatmap(4.0 + k / 30, cell, 0.7)))
+    assert 1 <= len(sent) <= 3.0 / s.planner.dwell_s + 1
+
+
+def test_p_hat_at_or_below_gamma_moves_nothing(goals):
+    m, s = make_manager(goals, gamma=0.5)
+    outs = []
+    for k in range(30):
+        outs += m.on_heatmap(heatmap(1.0 + k / 30, (2, 2), 0.5))
+    assert trajectories(outs) == []
+
+
+def test_after_the_grasp_the_arm_drops_the_cube_in_the_bin_and_returns_to_ready(goals):
+    m, s = make_manager(goals)
+    (defi,) = trajectories(m.on_detection(detection(s, 1.0, (2, 4))))
+    m.on_robot_state(RobotState(t=defi.times[-1], q=defi.q[-1], dq=np.zeros(7), gripper=0.0, holding=True))
+    assert m.tick(defi.times[-1] - 0.05) == []
+    (ret,) = trajectories(m.tick(defi.times[-1] + 0.01))
+    assert ret.kind == "return" and ret.stage == "bin+drop+ready"
+    _, p = tcp_pose(ret.q)
+    drop = np.argmax(np.diff(ret.gripper) > 0)
+    np.testing.assert_allclose(p[drop], s.planner.bin_pos, atol=1e-3)
+    assert ret.gripper[0] == 0.0 and ret.gripper[-1] == 1.0
+    np.testing.assert_allclose(ret.q[-1], arm.READY_Q)
+    (idle,) = m.tick(ret.times[-1] + 0.01)
+    assert idle.status.action == "idle" and m.active is None
+    # the cube it took does not trigger again, and the last reach cannot pull the arm out
+    assert m.on_detection(detection(s, ret.times[-1] + 0.1, (2, 4), event="update")) == []
+    assert m.on_heatmap(heatmap(ret.times[-1] + 0.2, (2, 4), 0.9)) == []
+
+
+def test_the_grasp_waits_while_the_persons_hand_is_on_the_cube(goals):
+    m, s = make_manager(goals)
+    x, y = s.grid.cell_center(2, 4)
+    m.on_skeleton(reaching_person(palm=(x + 0.03, y, 0.06), elbow=(x + 0.28, y - 0.05, 0.15)))
+    outs = m.on_detection(detection(s, 1.0, (2, 4)))
+    assert trajectories(outs) == [] or "pregrasp" not in trajectories(outs)[0].stage
+    assert "blocked" in outs[0].status.note
+    m.on_skeleton(reaching_person(palm=(x + 0.35, y, 0.25), elbow=(x + 0.5, y - 0.05, 0.2)))  # hand withdrawn
+    later = []
+    for k in range(1, 20):
+        later += trajectories(m.tick(1.0 + 0.05 * k))
+        if later:
+            break
+    assert later and later[-1].kind == "definitive" and later[-1].stage.endswith("grasp+close+lift")
+
+
+def test_every_output_is_stamped_with_its_inputs_time(goals):
+    m, s = make_manager(goals)
+    for o in m.on_heatmap(heatmap(1.234, (1, 1), 0.8)):
+        assert o.status.t == 1.234 and o.trajectory.t == 1.234 and o.status.p_hat == pytest.approx(0.8)
+    for o in m.on_detection(detection(s, 2.5, (1, 1))):
+        assert o.status.t == 2.5 and o.trajectory.t == 2.5
+
+
+def test_trajectories_pass_the_simulators_executor_checks(goals):
+    executor = pytest.importorskip("services.robot_sim.executor")
+    m, s = make_manager(goals)
+    (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (0, 9), 0.6)))
+    executor.validate(pred, 1.0, arm.READY_Q)
+    (defi,) = trajectories(m.on_detection(detection(s, 1.4, (4, 0))))
+    q_ref, _ = sample(pred.times, pred.q, 1.4)
+    executor.validate(defi, 1.4, q_ref)
+
+
+def test_the_two_policy_threads_share_one_manager(goals):
+    m, s = make_manager(goals)
+    got = []
+    threads = PolicyThreads(m, got.append, tick_s=0.01)
+    threads.start()
+    try:
+        threads.put_heatmap(heatmap(1.0, (2, 3), 0.6))
+        deadline = time.monotonic() + 10
+        while not any(o.trajectory is not None for o in got) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        threads.put_detection(detection(s, 1.2, (2, 8)))
+        while not any(o.trajectory is not None and o.trajectory.kind == "definitive" for o in got) \
+                and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        threads.stop()
+    kinds = [o.trajectory.kind for o in got if o.trajectory is not None]
+    assert kinds[:2] == ["predictive", "definitive"]
+
+
+def _person_on_path(traj, t):
+    """A hand and forearm right under the TCP path of ``traj`` at time t (palm 6 cm below the TCP)."""
+    q, _ = sample(traj.times, traj.q, t)
+    _, p = tcp_pose(q)
+    palm = p + np.array([0.0, 0.0, -0.06])
+    return reaching_person(palm=tuple(palm), elbow=tuple(palm + [0.25, 0.0, 0.02]),
+                           shoulder=tuple(palm + [0.45, -0.1, 0.25]))
+
+
+def test_a_person_moving_into_the_running_motion_gets_a_replan_around_them(goals):
+    m, s = make_manager(goals)
+    (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (4, 9), 0.6)))
+    t_check = pred.times[0] + 0.2 * (pred.times[-1] - pred.times[0])
+    sk = _person_on_path(pred, pred.times[0] + 0.5 * (pred.times[-1] - pred.times[0]))
+    m.on_skeleton(sk)
+    outs = m.tick(t_check)
+    (new,) = trajectories(outs)
+    assert "person in the path" in outs[0].status.note
+    from services.planner.collision import World, human_obstacles
+    world = World(table_z=0.0).with_obstacles(*human_obstacles(sk, 0.5 * s.planner.human_margin))
+    keep = pred.times > new.times[0]
+    assert not world.path_valid(pred.q[keep], min_clearance=0.0)  # the old motion would have hit them
+    assert new.kind == "predictive" and world.path_valid(new.q, min_clearance=0.0)
+    np.testing.assert_allclose(new.q[-1], pred.q[-1])
+    q_then, v_then = sample(pred.times, pred.q, new.times[0])
+    np.testing.assert_allclose(new.q[0], q_then)  # from where the arm is, at its speed
+    # the person staying put does not cause another replan
+    assert trajectories(m.tick(t_check + 0.15)) == []
+
+
+def test_the_arm_holds_when_the_person_blocks_the_goal_and_resumes_when_they_leave(goals):
+    m, s = make_manager(goals)
+    (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (2, 5), 0.6)))
+    t_check = pred.times[0] + 0.3 * (pred.times[-1] - pred.times[0])
+    x, y = s.grid.cell_center(2, 5)
+    m.on_skeleton(reaching_person(palm=(x, y, 0.12), elbow=(x + 0.25, y, 0.15)))  # hand under the goal pose
+    outs = m.tick(t_check)
+    (hold,) = trajectories(outs)
+    assert hold.kind == "stop" and hold.stage == "hold"
+    q_then, _ = sample(pred.times, pred.q, hold.times[0])
+    np.testing.assert_allclose(hold.q[0], q_then)
+    m.on_skeleton(reaching_person())  # the hand leaves
+    later = []
+    for k in range(1, 10):
+        later += trajectories(m.tick(t_check + 0.1 * k))
+        if later:
+            break
+    assert later and later[0].kind == "predictive"
+    np.testing.assert_allclose(later[0].q[-1], pred.q[-1])
+
+
+def test_lockstep_charges_the_measured_planning_time_when_asked(goals):
+    settings = Settings(planner={"ompl_process": False, "latency_charge": "wall", "start_latency_s": 0.1})
+    wall = iter([10.0, 10.35])  # the injected clock: this plan "took" 0.35 s
+    m = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()), goals, clock=lambda: next(wall))
+    m.on_robot_state(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7)))
+    (out,) = m.on_heatmap(heatmap(2.0, (1, 1), 0.7))
+    assert out.planning_wall_s == pytest.approx(0.35)
+    assert out.available_t == pytest.approx(2.35)
+    assert out.trajectory.times[0] == pytest.approx(2.35)  # at rest: starts once the plan exists
+
+
+def test_bad_inputs_are_ignored_and_counted(goals):
+    m, s = make_manager(goals)
+    assert m.on_heatmap(heatmap(1.0, (1, 1), 0.9, shape=(4, 4))) == []
+    assert m.counters["heatmap_wrong_shape"] == 1
+    off = ObjectDetection(t=1.0, detected=True, event="detected", pos=np.array([2.0, 2.0, 0.0127]), cell=[7, 12])
+    assert m.on_detection(off) == []
+    assert m.counters["detection_off_grid"] == 1
+
+
+def test_the_policy_works_on_a_10_by_20_grid():
+    from services.planner.kinematics import build_goal_cache
+
+    settings = Settings(grid={"n": 10, "m": 20, "cell": 0.04}, planner={"ompl_process": False})
+    m = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()),
+                      build_goal_cache(settings.grid, 0.2, 0.05))
+    (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (7, 15), 0.6, shape=(10, 20))))
+    _, p = tcp_pose(pred.q[-1])
+    np.testing.assert_allclose(p[:2], settings.grid.cell_center(7, 15), atol=1e-4)
+    (defi,) = trajectories(m.on_detection(detection(settings, 1.5, (8, 16))))
+    assert defi.kind == "definitive" and defi.stage.startswith("pregrasp")  # within tolerance: continued

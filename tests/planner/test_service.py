@@ -1,0 +1,93 @@
+"""The planner service over real Zenoh (loopback router): trajectories, status, mode requests, bad input."""
+from __future__ import annotations
+
+import queue
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from shared import arm
+from shared.bus import Bus
+from shared.schemas import (Heatmap, ModeRequest, ObjectDetection, PlannerStatus, Reply, RobotState, StatusRequest,
+                            Trajectory)
+from tests.conftest import ROOT, service_env, stop_process
+
+
+def _heatmap(t, cell, p_hat):
+    p = np.zeros((5, 10), np.float32)
+    p[cell] = p_hat
+    return Heatmap(t=t, p=p, p_bar=p, p_hat=p_hat, cell=list(cell))
+
+
+def _next(q: queue.Queue, pred, timeout=15.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            msg = q.get(timeout=max(0.01, deadline - time.monotonic()))
+        except queue.Empty:
+            break
+        if pred(msg):
+            return msg
+    return None
+
+
+def _wait_for_service(bus: Bus, timeout=30.0) -> None:
+    """Until the service reports itself ready (its subscriptions are declared)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if "planner" in bus.alive_services(timeout=0.5):
+            try:
+                reply = bus.request(bus.keys.status("planner"), StatusRequest(t=0.0), timeout=2.0)
+                if reply.ok and reply.data.get("ready"):
+                    return
+            except Exception:
+                pass
+        time.sleep(0.1)
+    raise TimeoutError("the planner service did not come up")
+
+
+@pytest.mark.slow
+def test_the_service_plans_from_bus_messages_and_answers_mode_requests(settings, router_endpoint):
+    proc = subprocess.Popen([sys.executable, "-m", "services.planner"], cwd=ROOT,
+                            env=service_env(router_endpoint), stderr=subprocess.PIPE, text=True)
+    try:
+        with Bus(settings, "test") as bus:
+            trajs = bus.subscribe_queue(bus.keys.trajectory, Trajectory)
+            statuses = bus.subscribe_queue(bus.keys.planner_status, PlannerStatus)
+            _wait_for_service(bus)
+            time.sleep(0.3)  # let the router propagate our subscriptions' interest too
+            bus.publish(bus.keys.robot_state, RobotState(t=0.9, q=arm.READY_Q, dq=np.zeros(7)))
+            bus.session.put(bus.keys.heatmap, b"\x93not a heatmap")  # malformed: dropped, counted
+            bus.publish(bus.keys.heatmap, _heatmap(1.0, (2, 3), 0.6))
+            tr = _next(trajs, lambda m: True)
+            assert tr is not None and tr.kind == "predictive" and tr.t == 1.0 and tr.goal_cell == [2, 3]
+            st = _next(statuses, lambda m: m.trajectory_id == tr.id and m.note != "running")
+            assert st is not None and st.t == 1.0 and st.action == "predictive" and st.p_hat == pytest.approx(0.6)
+            assert st.planner == "stomp"
+
+            reply = bus.request(bus.keys.status("planner"), StatusRequest(t=0.0), timeout=5.0)
+            assert reply.ok and reply.data["counters"]["dropped"] >= 1 and reply.data["action"] == "predictive"
+
+            reply = bus.request(bus.keys.planner_mode, ModeRequest(t=1.1, mode="reactive"), timeout=5.0)
+            assert isinstance(reply, Reply) and reply.ok and reply.data["mode"] == "reactive"
+            back = _next(trajs, lambda m: True)
+            assert back is not None and back.kind == "return"  # the predictive motion is withdrawn
+            bus.publish(bus.keys.heatmap, _heatmap(1.3, (4, 9), 0.9))
+            assert _next(trajs, lambda m: True, timeout=1.5) is None  # reactive: heatmaps move nothing
+
+            x, y = settings.grid.cell_center(1, 7)
+            bus.publish(bus.keys.object_detection, ObjectDetection(
+                t=2.0, detected=True, event="detected", pos=np.array([x, y, 0.0127]), cell=[1, 7]))
+            defi = _next(trajs, lambda m: True)
+            assert defi is not None and defi.kind == "definitive" and defi.t == 2.0 and defi.goal_cell == [1, 7]
+            # while it moves, the status is re-published (it feeds the simulator's watchdog)
+            bus.publish(bus.keys.robot_state, RobotState(t=2.2, q=arm.READY_Q, dq=np.zeros(7)))
+            alive = _next(statuses, lambda m: m.note == "running" and m.trajectory_id == defi.id, timeout=3.0)
+            assert alive is not None and alive.t == 2.2
+        assert proc.poll() is None  # still running after the bad input
+    finally:
+        stop_process(proc)
+    assert proc.returncode == 0
