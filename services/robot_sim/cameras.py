@@ -1,8 +1,8 @@
 """Headless RGB-D camera rendering with OpenCV-convention intrinsics and poses.
 
-``MUJOCO_GL`` must be chosen before mujoco is imported: `select_gl` sets ``egl`` unless the user set
-something else (``osmesa`` is the fallback when EGL cannot start). Scenes render with shadows,
-reflections and skybox off (simple geometry: ~10x faster on Mesa's llvmpipe).
+The package's ``__init__`` picks ``MUJOCO_GL`` (egl, or osmesa when only OSMesa is there) before
+mujoco is imported. Scenes render with shadows, reflections, skybox and multisampling off (simple
+geometry: ~10x faster on Mesa's llvmpipe), RGB and depth from one render pass.
 
 A MuJoCo camera looks along its -z axis with +y up; the OpenCV camera frame (+z forward, +y down) is
 ``R_cv = cam_xmat @ diag(1, -1, -1)``. ``fy = fx = (H/2) / tan(fovy/2)``, principal point at the image
@@ -11,23 +11,9 @@ centre ((W-1)/2, (H-1)/2) in OpenCV pixel coordinates (pixel centres on integers
 from __future__ import annotations
 
 import math
-import os
 
-
-def select_gl() -> str:
-    """Set MUJOCO_GL (default egl) before mujoco is imported; returns the choice."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    if os.environ["MUJOCO_GL"] == "egl":
-        os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-    elif os.environ["MUJOCO_GL"] == "osmesa":
-        os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-    return os.environ["MUJOCO_GL"]
-
-
-select_gl()
-
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
+import mujoco
+import numpy as np
 
 FLIP = np.diag([1.0, -1.0, -1.0])
 MAX_DEPTH = 10.0  # metres; farther pixels (background) report 0 = no return
@@ -69,17 +55,47 @@ class CameraRenderer:
 
     def render(self, data: mujoco.MjData, depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         self._update(data)
-        rgb = self.renderer.render().copy()
-        d = None
-        if depth:
-            self.renderer.enable_depth_rendering()
-            try:
-                d = self.renderer.render().astype(np.float32, copy=True)
-            finally:
-                self.renderer.disable_depth_rendering()
+        if depth and self._single_pass_ok():
+            rgb, d = self._render_rgbd()
+        else:
+            rgb = self.renderer.render().copy()
+            d = None
+            if depth:
+                self.renderer.enable_depth_rendering()
+                try:
+                    d = self.renderer.render().astype(np.float32, copy=True)
+                finally:
+                    self.renderer.disable_depth_rendering()
+        if d is not None:
             d[(d > MAX_DEPTH) | ~np.isfinite(d)] = 0.0
         self.frames += 1
         return rgb, d
+
+    def _single_pass_ok(self) -> bool:
+        r = self.renderer
+        return all(hasattr(r, a) for a in ("_rect", "_scene", "_mjr_context", "_gl_context"))
+
+    def _render_rgbd(self) -> tuple[np.ndarray, np.ndarray]:
+        """RGB and depth from one render pass (mujoco.Renderer needs two); same depth conversion."""
+        r = self.renderer
+        if r._gl_context:
+            r._gl_context.make_current()
+        rgb = np.empty((self.height, self.width, 3), np.uint8)
+        raw = np.empty((self.height, self.width), np.float32)
+        mujoco.mjr_render(r._rect, r._scene, r._mjr_context)
+        mujoco.mjr_readPixels(rgb, raw, r._rect, r._mjr_context)
+        extent = self.model.stat.extent
+        znear = np.float32(self.model.vis.map.znear * extent)
+        zfar = np.float32(self.model.vis.map.zfar * extent)
+        # reversed-Z perspective projection undone as mujoco.Renderer does it
+        c = -(zfar + znear) / (zfar - znear)
+        dd = -(np.float32(2) * zfar * znear) / (zfar - znear)
+        c = np.float32(-0.5) * c - np.float32(0.5)
+        dd = np.float32(-0.5) * dd
+        depth = dd / (raw + c)  # float32 is ample with a reversed-Z float depth buffer
+        if r._gl_context:  # EGL / OSMesa images come bottom-up
+            rgb, depth = np.flipud(rgb), np.flipud(depth)
+        return np.ascontiguousarray(rgb), np.ascontiguousarray(depth)
 
     def segmentation(self, data: mujoco.MjData) -> np.ndarray:
         """Per-pixel (object id, object type), for tests (perception never uses it)."""

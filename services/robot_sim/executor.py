@@ -92,25 +92,38 @@ class _Curve:
             d1 = self.q[2:] - self.q[1:-1]
             v[1:-1][d0 * d1 <= 0] = 0.0
         self.v = v
+        self._coef = None
 
     @property
     def t_end(self) -> float:
         return float(self.t[-1])
 
     def eval(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        q, v = self.eval_many(np.array([t]))
+        return q[0], v[0]
+
+    def eval_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and velocities [len(ts), DOF]; holds the end points outside the time range."""
         tt = self.t
-        if t <= tt[0]:
-            return self.q[0].copy(), np.zeros(arm.DOF)
-        if t >= tt[-1]:
-            return self.q[-1].copy(), np.zeros(arm.DOF)
-        k = int(np.searchsorted(tt, t, side="right")) - 1
-        h = tt[k + 1] - tt[k]
-        s = (t - tt[k]) / h
-        s2, s3 = s * s, s * s * s
-        p0, p1, m0, m1 = self.q[k], self.q[k + 1], self.v[k] * h, self.v[k + 1] * h
-        pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
-        vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / h
+        if len(tt) == 1:
+            return np.repeat(self.q[:1], len(ts), 0), np.zeros((len(ts), arm.DOF))
+        if self._coef is None:
+            self._coef = self._coefficients()
+        c0, c1, c2, c3, inv_h = self._coef
+        # (np.minimum/np.maximum: np.clip's wrapper costs more than the maths on these tiny arrays)
+        k = np.minimum(np.maximum(np.searchsorted(tt, ts, side="right") - 1, 0), len(tt) - 2)
+        s = np.minimum(np.maximum((ts - tt[k]) * inv_h[k], 0.0), 1.0)[:, None]
+        a0, a1, a2, a3 = c0[k], c1[k], c2[k], c3[k]
+        pos = a0 + s * (a1 + s * (a2 + s * a3))
+        vel = (a1 + s * (2 * a2 + 3 * s * a3)) * inv_h[k][:, None]
         return pos, vel
+
+    def _coefficients(self):
+        """Per-segment cubic coefficients in the normalised segment time s in [0, 1]."""
+        h = np.diff(self.t)[:, None]
+        p0, p1 = self.q[:-1], self.q[1:]
+        m0, m1 = self.v[:-1] * h, self.v[1:] * h
+        return (p0, m0, 3 * (p1 - p0) - 2 * m0 - m1, 2 * (p0 - p1) + m0 + m1, 1.0 / h[:, 0])
 
 
 @dataclass
@@ -120,12 +133,9 @@ class _Blend:
     e0: np.ndarray
     ev0: np.ndarray
 
-    def eval(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        tau = (t - self.t0) / self.duration
-        if tau >= 1.0:
-            return np.zeros(arm.DOF), np.zeros(arm.DOF)
-        tau = max(tau, 0.0)
+    def eval_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         T = self.duration
+        tau = np.minimum(np.maximum((ts - self.t0) / T, 0.0), 1.0)[:, None]
         h00, h10 = 2 * tau ** 3 - 3 * tau ** 2 + 1, tau ** 3 - 2 * tau ** 2 + tau
         d00, d10 = 6 * tau ** 2 - 6 * tau, 3 * tau ** 2 - 4 * tau + 1
         return self.e0 * h00 + self.ev0 * T * h10, (self.e0 * d00 + self.ev0 * T * d10) / T
@@ -149,8 +159,8 @@ class _Decel:
         self.t_stop = np.abs(v0) / DECEL
         self.t_end = t0 + float(self.t_stop.max(initial=0.0))
 
-    def eval(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        dt = np.minimum(max(t - self.t0, 0.0), self.t_stop)
+    def eval_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        dt = np.minimum(np.maximum(ts - self.t0, 0.0)[:, None], self.t_stop)
         a = -np.sign(self.v0) * DECEL
         return self.q0 + self.v0 * dt + 0.5 * a * dt * dt, self.v0 + a * dt
 
@@ -175,6 +185,7 @@ class Executor:
         self.stage: str = ""
         self.goal_cell: list[int] | None = None
         self.stopped_reason: str | None = None
+        self.stopped_at = 0.0
         self.last_keepalive = t
         self.accepted = 0
         self.rejected = 0
@@ -210,6 +221,7 @@ class Executor:
         """Decelerate to rest now and hold there (the gripper keeps its state)."""
         q, v = self.reference(t)
         self._decel = _Decel(t, q, v)
+        self.stopped_at = float(t)
         self._curve = None
         self._blend = None
         self._grip_times = np.zeros(0)
@@ -236,28 +248,62 @@ class Executor:
         return t < self.t_end
 
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        q, v = self.reference_many(np.array([float(t)]))
+        return q[0], v[0]
+
+    def reference_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self._decel is not None:
-            return self._decel.eval(t)
+            return self._decel.eval_many(ts)
         if self._curve is None:
-            return self._hold.copy(), np.zeros(arm.DOF)
-        q, v = self._curve.eval(t)
+            return np.repeat(self._hold[None], len(ts), 0), np.zeros((len(ts), arm.DOF))
+        q, v = self._curve.eval_many(ts)
         if self._blend is not None:
-            bq, bv = self._blend.eval(t)
+            bq, bv = self._blend.eval_many(ts)
             q, v = q + bq, v + bv
         return q, v
 
     def tick(self, t: float) -> tuple[np.ndarray, np.ndarray, float]:
-        """Reference and gripper command at ``t``; runs the watchdog. Call once per control step."""
-        if (self._curve is not None and self.moving(t) and t - self.last_keepalive > self.watchdog_s):
-            self.stop(t, f"watchdog: no planner message for {t - self.last_keepalive:.2f} s mid-motion")
-        if self._curve is not None and not self.moving(t) and self.trajectory_id is not None:
-            self._hold = self._curve.eval(t)[0]
-        if len(self._grip_times):
-            k = int(np.searchsorted(self._grip_times, t, side="right")) - 1
-            if k >= 0:
-                self.gripper_cmd = float(self._grip_vals[k])
-        q, v = self.reference(t)
-        return np.clip(q, arm.LOWER, arm.UPPER), v, self.gripper_cmd
+        """Reference and gripper command at ``t``; runs the watchdog."""
+        q, v, g = self.tick_many(np.array([float(t)]))
+        return q[0], v[0], float(g[0])
+
+    def tick_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """References [n, DOF] and gripper commands [n] for the control instants ``ts`` (ascending).
+
+        The watchdog fires at the first instant more than ``watchdog_s`` after the last keepalive
+        while a trajectory is moving; the references from there on decelerate.
+        """
+        ts = np.asarray(ts, float)
+        if self._curve is not None:
+            late = np.nonzero(ts - self.last_keepalive > self.watchdog_s)[0]
+            if len(late) and self.moving(float(ts[late[0]])):
+                k = int(late[0])
+                q1, v1, g1 = self._tick_plain(ts[:k])
+                t_fire = float(ts[k])
+                self.stop(t_fire, f"watchdog: no planner message for {t_fire - self.last_keepalive:.2f} s "
+                                  f"mid-motion")
+                q2, v2, g2 = self._tick_plain(ts[k:])
+                return np.vstack([q1, q2]), np.vstack([v1, v2]), np.concatenate([g1, g2])
+        return self._tick_plain(ts)
+
+    def _tick_plain(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if len(ts) and ts[0] >= self.t_end and (len(self._grip_times) == 0 or ts[0] >= self._grip_times[-1]):
+            # at rest: the reference is constant (the common case between motions)
+            if len(self._grip_times):
+                self.gripper_cmd = float(self._grip_vals[-1])
+            q = self.reference(float(ts[0]))[0]
+            q = np.minimum(np.maximum(q, arm.LOWER), arm.UPPER)
+            return (np.repeat(q[None], len(ts), 0), np.zeros((len(ts), arm.DOF)),
+                    np.full(len(ts), self.gripper_cmd))
+        g = np.full(len(ts), self.gripper_cmd)
+        if len(self._grip_times) and len(ts):
+            k = np.searchsorted(self._grip_times, ts, side="right") - 1
+            has = k >= 0
+            g[has] = self._grip_vals[k[has]]
+            if has.any():
+                self.gripper_cmd = float(g[-1])
+        q, v = self.reference_many(ts)
+        return np.minimum(np.maximum(q, arm.LOWER), arm.UPPER), v, g
 
     def finished(self, t: float) -> bool:
         return not self.moving(t)

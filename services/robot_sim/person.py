@@ -8,7 +8,9 @@ pure function of sim time: `Person.pose(t)`.
 The motion model, grounded in the facts of DESIGN.md:
 
 - reach: minimum-jerk in the horizontal plane, x(tau) = x0 + (xf - x0)(10 tau^3 - 15 tau^4 + 6 tau^5)
-  (Flash & Hogan 1985), with a vertical lift arc of drawn height; reach durations 0.8-1.5 s;
+  (Flash & Hogan 1985), with a vertical lift arc of drawn height; reach durations 0.8-1.5 s; time is
+  warped, tau -> tau + a tau (1 - tau) with a = ``approach_skew``, so the speed peaks a little before
+  mid-reach and the final approach is slower (Jeannerod 1984);
 - change of target (a fraction of placements): the reach starts towards a decoy cell and a second
   minimum-jerk displacement towards the true cell is superposed mid-reach (Flash & Henis 1991);
 - hesitation (a fraction of placements): the reach stops at a via point, pauses, then goes on;
@@ -36,7 +38,7 @@ import numpy as np
 from shared import markers
 from shared.config import GridConfig
 
-from .world import CUBE_IN_HAND, FOREARM, HAND_HALF, UPPER_ARM, Layout
+from .world import CUBE_IN_HAND, FOREARM, UPPER_ARM, Layout
 
 FORWARD = np.array([-1.0, 0.0, 0.0])
 UP = np.array([0.0, 0.0, 1.0])
@@ -83,6 +85,7 @@ class PersonStyle:
     p_hesitate: float = 0.12  # U(0.05, 0.20): fraction of placements with a mid-reach pause
     p_change: float = 0.10  # U(0.05, 0.15): fraction of placements with a change of target
     p_distract: float = 0.20  # U(0.10, 0.30): fraction with a distractor fixation before the target
+    approach_skew: float = 0.2  # U(0.1, 0.3): time warp that lengthens the final approach (Jeannerod 1984)
 
     @classmethod
     def draw(cls, seed: int) -> "PersonStyle":
@@ -107,6 +110,7 @@ class PersonStyle:
             p_hesitate=float(u(0.05, 0.20)),
             p_change=float(u(0.05, 0.15)),
             p_distract=float(u(0.10, 0.30)),
+            approach_skew=float(u(0.1, 0.3)),
         )
 
     def with_overrides(self, overrides: dict[str, Any]) -> "PersonStyle":
@@ -161,6 +165,7 @@ class PlacementPlan:
     fixations: list[Fixation] = field(default_factory=list)
     # reach segments: list of (t_begin, duration, displacement xyz) superposed on the rest point
     segments: list[tuple[float, float, np.ndarray]] = field(default_factory=list)
+    path_dev: float = 0.0  # lateral deviation (m) of the first reach segment at mid-reach
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -210,7 +215,7 @@ class Person:
         self.sign = 1.0 if s.side == "right" else -1.0
         self.hip = np.array([layout.seat_x + s.seat_dx, grid.y_center + s.seat_dy,
                              layout.table_z - HIP_BELOW_TABLE])
-        self.palm_z_place = layout.table_z + markers.CUBE_SIZE + HAND_HALF[2] + 0.0005
+        self.palm_z_place = layout.table_z + markers.CUBE_SIZE / 2 + 0.0005 - CUBE_IN_HAND[2]
         self.rest_palm = np.array([self.hip[0] - 0.30, self.hip[1] + self.sign * 0.16, self.palm_z_place + 0.01])
         self.idle_palm = np.array([self.hip[0] - 0.28, self.hip[1] - self.sign * 0.16, self.palm_z_place])
         self.rest_gaze = np.array([self.hip[0] - 0.45, self.hip[1], layout.table_z])
@@ -314,9 +319,8 @@ class Person:
             cell=(int(cell[0]), int(cell[1])), t_request=t_now, t_start=t0, t_arrive=t_arrive,
             t_release=t_release, t_done=t_release + withdraw_s, lead=lead, target=target,
             cube_pos=cube_pos, cube_yaw=cube_yaw, hesitation=hes, decoy_cell=decoy_cell,
-            t_switch=t_switch, fixations=fix, segments=segments)
-        # a small lateral deviation of the path (people do not move on rulers)
-        plan.path_dev = rng.normal(0.0, s.path_noise)  # type: ignore[attr-defined]
+            t_switch=t_switch, fixations=fix, segments=segments,
+            path_dev=float(rng.normal(0.0, s.path_noise)))  # people do not move on rulers
         self.plan_ = plan
         self._head_keys = self._head_schedule(plan)
         return plan
@@ -400,19 +404,25 @@ class Person:
             return self.rest_palm.copy()
         p = self.rest_palm.copy()
         lift = 0.0
+        withdraw_start = plan.t_release
         for (tb, dur, disp) in plan.segments:
             tau = (t - tb) / dur
             if tau <= 0:
                 continue
+            if tau < 1.0 and tb < withdraw_start:  # reaches (not the withdrawal) end slowly
+                a = self.style.approach_skew
+                tau = tau + a * tau * (1.0 - tau)
             s = float(min_jerk(tau))
             p = p + s * disp
             if tau < 1.0:
                 horiz = math.hypot(disp[0], disp[1])
-                lift += self.style.arc * min(1.0, horiz / 0.3) * math.sin(math.pi * s)
+                # capped so the sideways speeds never make a second speed peak on short reaches
+                lift += min(self.style.arc, 0.15 * horiz) * math.sin(math.pi * s)
                 # lateral deviation (only on the first reach segment)
                 if tb == plan.segments[0][0] and horiz > 1e-6:
                     lat = np.array([-disp[1], disp[0], 0.0]) / horiz
-                    p = p + getattr(plan, "path_dev", 0.0) * math.sin(math.pi * s) * lat
+                    dev = float(np.clip(plan.path_dev, -0.1 * horiz, 0.1 * horiz))
+                    p = p + dev * math.sin(math.pi * s) * lat
         p[2] += lift
         return p
 
@@ -445,14 +455,14 @@ class Person:
 
         s_act, s_oth, spine = shoulder(base_lean)
         if np.linalg.norm(palm - s_act) > REACH:
-            lo, hi = base_lean, math.radians(70.0)
-            for _ in range(30):
-                mid = 0.5 * (lo + hi)
-                if np.linalg.norm(palm - shoulder(mid)[0]) > REACH:
-                    lo = mid
-                else:
-                    hi = mid
-            s_act, s_oth, spine = shoulder(hi)
+            # closed form: |P - SPINE u(lean)| = REACH with u = cos(lean) up + sin(lean) dirn and
+            # P = palm - hip - lateral offset, i.e. A cos(lean) + B sin(lean) = C
+            P = palm - self.hip - self.sign * SHOULDER_HALF_WIDTH * RIGHT
+            A, B = float(P[2]), float(P @ dirn)
+            C = (float(P @ P) + SPINE ** 2 - REACH ** 2) / (2 * SPINE)
+            R = math.hypot(A, B)
+            lean = math.atan2(B, A) - math.acos(max(-1.0, min(1.0, C / R)))
+            s_act, s_oth, spine = shoulder(min(max(lean, base_lean), math.radians(70.0)))
         return s_act, s_oth, spine
 
     def _elbow(self, shoulder: np.ndarray, palm: np.ndarray, sign: float) -> np.ndarray:
@@ -481,6 +491,11 @@ class Person:
             head_quat=_yaw_pitch_quat(float(yaw), float(pitch)), hip=self.hip.copy(), spine_dir=spine,
             hand_yaw=hand_yaw, holding=self.holding(t), rest_shoulder=s_oth, rest_elbow=rest_elbow,
             rest_palm=self.idle_palm.copy(), gaze_point=self.gaze_point(t), phase=self.phase(t))
+
+    def poses(self, t0: float, t1: float, hz: float = 30.0) -> list[tuple[float, PersonPose]]:
+        """(t, pose) at ``hz`` from ``t0`` to ``t1`` (a placement's frames, e.g. for training data)."""
+        n = int(math.floor((t1 - t0) * hz + 1e-9)) + 1
+        return [(t0 + k / hz, self.pose(t0 + k / hz)) for k in range(n)]
 
     def cube_pose_in_hand(self, t: float) -> tuple[np.ndarray, float]:
         """Centre and yaw of the held cube (it keeps its put-down yaw while carried)."""

@@ -37,6 +37,10 @@ READY_TOL = 0.01  # rad: the arm is "at ready" when every joint is this close to
 READY_SPEED = 0.05  # rad/s: ... and (for returned_ready) slower than this
 LIFT_HEIGHT = 0.01  # m: a held cube this far off the table counts as lifted
 CAMERA_NAMES = ("base", "overhead")
+#: events whose data carry ``min_distance_m``: the smallest distance so far in this placement between
+#: the robot's collision geoms and the person's forearm and hand (sampled at the skeleton rate)
+DISTANCE_EVENTS = ("release", "placement_done", "grasp", "returned_ready")
+SAFETY_DISTMAX = 2.0  # m; distances beyond this are reported as this
 
 
 @dataclass
@@ -76,6 +80,7 @@ class Simulator:
         self.data = mujoco.MjData(self.model)
         self.dt = float(self.model.opt.timestep)
         self.cameras_on = settings.sim.cameras if cameras is None else cameras
+        self.rate = settings.sim.rate  # the realtime pacing factor the Clock reports (service sets it)
         w, h = camera_size or (settings.sim.camera_width, settings.sim.camera_height)
         self.renderers: dict[str, Any] = {}
         self._camera_size = (w, h)
@@ -87,15 +92,21 @@ class Simulator:
         self.reset(0)
 
     # ---- lifecycle ------------------------------------------------------------------------------
-    def reset(self, seed: int = 0) -> None:
-        """Arm at ready and at rest, gripper open, cubes parked, the person at rest; t = 0."""
+    def reset(self, seed: int = 0, keep_time: bool = False) -> None:
+        """Arm at ready and at rest, gripper open, cubes parked, the person at rest.
+
+        The clock restarts at 0 unless ``keep_time`` (the service keeps it running, so sim time
+        never goes backwards on the bus).
+        """
         m, d, ids = self.model, self.data, self.ids
+        t_keep = float(d.time) if keep_time else 0.0
         mujoco.mj_resetData(m, d)
+        d.time = t_keep
         d.qpos[ids.arm_qpos] = arm.READY_Q
         d.ctrl[ids.arm_act] = arm.READY_Q
         d.ctrl[ids.finger_act] = 0.0
         self.seed = seed
-        self.executor.reset(arm.READY_Q, 0.0)
+        self.executor.reset(arm.READY_Q, t_keep)
         self.cube_state = ["parked"] * W.N_CUBES
         for c in range(W.N_CUBES):
             self._set_kinematic(c, W.PARK + np.array([0.0, 0.1 * c, 0.0]), 0.0)
@@ -106,16 +117,18 @@ class Simulator:
         self._events: list[TrialEvent] = []
         self._human_started = self._released = self._done = False
         self._at_ready = True
-        self._left_ready_since_reset = False
         self._grasped: int | None = None
         self._held: int | None = None
         self._robot_holding = False
-        self._lifted = False
-        self._next = {"state": 0.0, "skeleton": 0.0, "camera": 0.0}
+        r = self.settings.rates  # streams tick on multiples of their period after the (re)start
+        self._next = {"state": t_keep + 1.0 / r.robot_state_hz, "skeleton": t_keep + 1.0 / r.skeleton_hz,
+                      "camera": t_keep + 1.0 / r.camera_hz}
+        self._t_goal = t_keep
         self._frame_no = {n: 0 for n in CAMERA_NAMES}
         self._stopped_reported: str | None = None
+        self.min_distance: float | None = None  # robot links vs the person's forearm/hand, this placement
         mujoco.mj_forward(m, d)
-        self._apply_person(self.person.pose(0.0))
+        self._apply_person(self.person.pose(t_keep))
 
     def close(self) -> None:
         for r in self.renderers.values():
@@ -159,6 +172,7 @@ class Simulator:
         self.cube_state[self.person_cube] = "human"
         self._human_started = self._released = self._done = False
         self._grasped = None
+        self.min_distance = None
         pos, yaw = self.person.cube_pose_in_hand(t)
         self._set_kinematic(self.person_cube, pos, yaw)
         self._emit("placement_start", t, source="robot_sim", data={
@@ -196,44 +210,64 @@ class Simulator:
 
     # ---- stepping -------------------------------------------------------------------------------
     def step(self, duration: float | None = None, render: bool | None = None) -> StepOutput:
-        """Advance ``duration`` sim seconds (default one robot-state period); return what fell due."""
+        """Advance ``duration`` sim seconds (default one robot-state period); return what fell due.
+
+        Physics advances in whole timesteps; the remainder carries over to the next call, so calls of
+        1/30 s stay on a 30 Hz clock on average (a call may then run 16 or 17 steps of 2 ms).
+        """
         rates = self.settings.rates
         if duration is None:
             duration = 1.0 / rates.robot_state_hz
-        n = max(1, int(round(duration / self.dt)))
+        self._t_goal += float(duration)
+        n = max(0, int(round((self._t_goal - self.data.time) / self.dt)))
         render = self.cameras_on if render is None else render
         out = StepOutput(t=0.0, clock=Clock(t=0.0))
         m, d, ids, ex = self.model, self.data, self.ids, self.executor
         kv_over_kp = W.KV / W.KP
-        for _ in range(n):
-            t = d.time
-            q_ref, dq_ref, grip = ex.tick(t)
-            d.ctrl[ids.arm_act] = q_ref + kv_over_kp * dq_ref
-            d.ctrl[ids.finger_act] = (1.0 - grip) * W.GRIPPER_FINGER_TRAVEL
-            self._person_events(t)
+        # the references of the whole chunk in one vectorised call (inputs change only between calls)
+        q_ref, dq_ref, grip = ex.tick_many(d.time + self.dt * np.arange(n))
+        ctrl = q_ref + kv_over_kp * dq_ref
+        fingers = (1.0 - grip) * W.GRIPPER_FINGER_TRAVEL
+        arm_act, finger_act = ids.arm_act, ids.finger_act
+        if ex.stopped_reason and ex.stopped_reason != self._stopped_reported:
+            self._stopped_reported = ex.stopped_reason
+            self._emit("robot_stopped", ex.stopped_at, data={"reason": ex.stopped_reason})
+        elif not ex.stopped_reason:
+            self._stopped_reported = None
+        nxt = self._next
+        state_dt, skel_dt, cam_dt = 1.0 / rates.robot_state_hz, 1.0 / rates.skeleton_hz, 1.0 / rates.camera_hz
+        person_active = self.plan is not None and not self._done
+        arm_q, arm_v = ids.arm_qpos, ids.arm_dof
+        for i in range(n):
+            d.ctrl[arm_act] = ctrl[i]
+            d.ctrl[finger_act] = fingers[i]
+            if person_active:
+                self._person_events(d.time)
             mujoco.mj_step(m, d)
             t = d.time
-            self._ready_events(t)
-            if ex.stopped_reason and ex.stopped_reason != self._stopped_reported:
-                self._stopped_reported = ex.stopped_reason
-                self._emit("robot_stopped", t, data={"reason": ex.stopped_reason})
-            elif not ex.stopped_reason:
-                self._stopped_reported = None
-            if t + 1e-9 >= self._next["state"]:
-                self._next["state"] += 1.0 / rates.robot_state_hz
+            # the ready-pose monitor: cheap scalar test first, events on transitions
+            dev = float(np.abs(d.qpos[arm_q] - arm.READY_Q).max())
+            near = dev < READY_TOL
+            if near != self._at_ready:
+                self._ready_transition(t, near, float(np.abs(d.qvel[arm_v]).max()))
+            if t + 1e-9 >= nxt["state"]:
+                nxt["state"] += state_dt
                 self._grasp_check(t)
                 out.robot_states.append(self.robot_state())
-            if t + 1e-9 >= self._next["skeleton"]:
-                self._next["skeleton"] += 1.0 / rates.skeleton_hz
+            if t + 1e-9 >= nxt["skeleton"]:
+                nxt["skeleton"] += skel_dt
                 pose = self.person.pose(t)
-                self._apply_person(pose)
+                tracking = self.plan is not None
+                self._apply_person(pose, kinematics=tracking)
+                if tracking:
+                    self._track_distance()
                 out.skeletons.append(self._skeleton_msg(pose, t))
                 out.objects.append(self.objects())
-            if render and t + 1e-9 >= self._next["camera"]:
-                self._next["camera"] += 1.0 / rates.camera_hz
+            if render and t + 1e-9 >= nxt["camera"]:
+                nxt["camera"] += cam_dt
                 out.frames.extend(self.render(name) for name in CAMERA_NAMES)
         out.t = self.t
-        out.clock = Clock(t=self.t, mode=self.settings.sim.mode, rate=self.settings.sim.rate)
+        out.clock = Clock(t=self.t, mode=self.settings.sim.mode, rate=self.rate)
         out.events, self._events = self._events, []
         return out
 
@@ -265,7 +299,8 @@ class Simulator:
                              side=self.person.style.side, placement_id=self.placement_id)
 
     def cube_pos(self, c: int) -> np.ndarray:
-        return self.data.xpos[self.ids.cube_bodies[c]].copy()
+        a = self.ids.cube_qpos[c]
+        return self.data.qpos[a:a + 3].copy()  # a free joint's position is the body's, always current
 
     def objects(self) -> ObjectTruth:
         active = [c for c in range(W.N_CUBES) if self.cube_state[c] != "parked"]
@@ -302,6 +337,7 @@ class Simulator:
             "trajectory_id": ex.trajectory_id, "trajectory_kind": ex.kind, "stage": ex.stage,
             "stopped_reason": ex.stopped_reason, "at_ready": self._at_ready,
             "holding": self._robot_holding, "last_rejection": ex.last_rejection,
+            "min_distance_m": self.min_distance,
             "cubes": {f"cube{c}": {"state": self.cube_state[c], "pos": [float(v) for v in self.cube_pos(c)]}
                       for c in range(W.N_CUBES)},
             "counters": dict(self.counters),
@@ -312,9 +348,30 @@ class Simulator:
         self.counters[name] = self.counters.get(name, 0) + 1
 
     def _emit(self, event: str, t: float, source: str = "robot_sim", data: dict | None = None) -> None:
+        data = dict(data or {})
+        if event in DISTANCE_EVENTS and self.min_distance is not None:
+            data["min_distance_m"] = round(float(self.min_distance), 5)
         self._events.append(TrialEvent(t=float(t), event=event, placement_id=self.placement_id,
-                                       source=source, data=data or {}))
+                                       source=source, data=data))
         self._inc(f"event_{event}")
+
+    def _track_distance(self) -> None:
+        """Smallest signed distance between the robot's collision geoms and the person's forearm/hand."""
+        m, d, ids = self.model, self.data, self.ids
+        rg, pg = ids.robot_geoms, ids.person_arm_geoms
+        # bounding-sphere lower bounds first; exact distances only for pairs that could still win
+        centre = np.linalg.norm(d.geom_xpos[rg][:, None, :] - d.geom_xpos[pg][None, :, :], axis=2)
+        lower = centre - m.geom_rbound[rg][:, None] - m.geom_rbound[pg][None, :]
+        best = SAFETY_DISTMAX
+        for flat in np.argsort(lower, axis=None):
+            a, b = divmod(int(flat), len(pg))
+            if lower[a, b] >= best:
+                break
+            dist = mujoco.mj_geomDistance(m, d, int(rg[a]), int(pg[b]), SAFETY_DISTMAX, None)
+            if dist < best:
+                best = dist
+        if self.min_distance is None or best < self.min_distance:
+            self.min_distance = float(best)
 
     def _set_kinematic(self, c: int, pos: np.ndarray, yaw: float) -> None:
         """Hold cube ``c`` still at a pose, without collisions or gravity (parked or in the hand)."""
@@ -351,14 +408,12 @@ class Simulator:
                 "cell": list(plan.cell), "pos": [float(v) for v in plan.cube_pos],
                 "cube": f"cube{c}"})
             self.person_cube = None
-        elif not self._released and self.person_cube is not None:
-            pass  # the held cube follows the hand when the person's pose is applied (skeleton / render)
         if not self._done and t >= plan.t_done:
             self._done = True
             self._emit("placement_done", plan.t_done, data={"cell": list(plan.cell)})
 
-    def _apply_person(self, pose: PersonPose) -> None:
-        """Move the person's mocap bodies (and the held cube) to ``pose``; refresh kinematics."""
+    def _apply_person(self, pose: PersonPose, kinematics: bool = True) -> None:
+        """Move the person's mocap bodies (and the held cube) to ``pose``; refresh kinematics for rendering."""
         d, mc = self.data, self.ids.mocap
         fwd = np.array([-1.0, 0.0, 0.0])
 
@@ -389,16 +444,15 @@ class Simulator:
         if self.person_cube is not None and self.plan is not None:
             pos, yaw = self.person.cube_pose_in_hand(d.time)
             self._set_kinematic(self.person_cube, pos, yaw)
-        mujoco.mj_kinematics(self.model, d)
-        mujoco.mj_camlight(self.model, d)
+        if kinematics:
+            mujoco.mj_kinematics(self.model, d)
+            mujoco.mj_camlight(self.model, d)
 
-    def _ready_events(self, t: float) -> None:
-        q = self.data.qpos[self.ids.arm_qpos]
-        near = bool(np.max(np.abs(q - arm.READY_Q)) < READY_TOL)
+    def _ready_transition(self, t: float, near: bool, speed: float) -> None:
         if self._at_ready and not near:
             self._at_ready = False
             self._emit("left_ready", t)
-        elif not self._at_ready and near and np.max(np.abs(self.data.qvel[self.ids.arm_dof])) < READY_SPEED:
+        elif not self._at_ready and near and speed < READY_SPEED:
             self._at_ready = True
             self._emit("returned_ready", t, data={"holding": self._robot_holding})
 

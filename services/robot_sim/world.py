@@ -60,9 +60,12 @@ UPPER_ARM = 0.30  # shoulder to elbow, metres (adult mean ~0.30-0.33)
 FOREARM = 0.33  # elbow to palm centre
 LIMB_RADIUS = 0.016  # thinner than the 2 cm markers so the markers show
 HEAD_RADIUS = 0.09
-HAND_HALF = (0.045, 0.040, 0.010)  # the back of the hand, a plate above the held cube
-#: the held cube's centre in the hand frame (z up): its top touches the hand plate
-CUBE_IN_HAND = np.array([0.0, 0.0, -(HAND_HALF[2] + markers.CUBE_SIZE / 2)])
+HAND_HALF = (0.045, 0.040, 0.008)  # the hand, a plate above the held cube
+#: the plate's centre sits below the palm keypoint (= the palm marker's centre), so the marker shows
+#: from the side as well as from above
+HAND_PLATE_Z = -0.012
+#: the held cube's centre in the hand frame (z up): its top touches the hand plate's underside
+CUBE_IN_HAND = np.array([0.0, 0.0, HAND_PLATE_Z - HAND_HALF[2] - markers.CUBE_SIZE / 2])
 N_CUBES = 3
 PARK = np.array([1.8, 0.0, -0.5])  # where unused cubes wait (out of every camera's view)
 
@@ -104,7 +107,7 @@ def layout_for(settings: Settings) -> Layout:
         seat_x=seat_x,
         # on the robot's base column, beside the arm, so the arm at ready does not block the view
         base_cam_pos=(0.05, g.y_center - half_w - 0.05, g.table_z + 0.60),
-        base_cam_target=(seat_x, g.y_center, g.table_z + 0.30),
+        base_cam_target=(seat_x - 0.25, g.y_center, g.table_z + 0.18),
         overhead_pos=(cx, g.y_center, g.table_z + height),
         overhead_fovy=float(min(fovy, 120.0)),
     )
@@ -147,6 +150,7 @@ class WorldIds:
     cube_geoms: list[int]
     cube_qpos: list[int]
     cube_dof: list[int]
+    person_arm_geoms: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # forearm + hand (safety)
     mocap: dict[str, int] = field(default_factory=dict)  # person segment -> mocap index
     cameras: dict[str, int] = field(default_factory=dict)
 
@@ -191,6 +195,10 @@ def build_spec(settings: Settings) -> mujoco.MjSpec:
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
     spec.visual.quality.shadowsize = 0
+    # no multisampling and coarser spheres/capsules: several times faster on Mesa's llvmpipe
+    spec.visual.quality.offsamples = 0
+    spec.visual.quality.numslices = 16
+    spec.visual.quality.numstacks = 8
 
     _mat(spec, "table", markers.TABLE_RGBA, specular=0.0)
     _mat(spec, "grid", (0.33, 0.33, 0.36, 1.0), specular=0.0)
@@ -199,7 +207,9 @@ def build_spec(settings: Settings) -> mujoco.MjSpec:
     _mat(spec, "robot", (0.62, 0.62, 0.64, 1.0))  # grey, not Sawyer red: keeps clear of the marker hues
     _mat(spec, "robot_dark", (0.15, 0.15, 0.15, 1.0))
     _mat(spec, "gripper", (0.3, 0.3, 0.32, 1.0))
-    _mat(spec, "skin", (0.80, 0.66, 0.56, 1.0), specular=0.0)
+    # skin and gloves stay clear of the cube's wood colour (perception finds the cube by colour)
+    _mat(spec, "skin", (0.90, 0.72, 0.70, 1.0), specular=0.0)
+    _mat(spec, "glove", (0.22, 0.24, 0.30, 1.0), specular=0.0)
     _mat(spec, "cloth", (0.35, 0.40, 0.50, 1.0), specular=0.0)
     for name, rgba in markers.MARKER_RGBA.items():
         _mat(spec, f"marker_{name}", rgba, emission=1.0, specular=0.0)
@@ -221,7 +231,7 @@ def build_spec(settings: Settings) -> mujoco.MjSpec:
           pos=[(tx[0] + tx[1]) / 2, (ty[0] + ty[1]) / 2, lay.table_z - 0.02],
           contype=TABLE_CT, conaffinity=TABLE_CA, friction=[0.8, 0.01, 0.001])
     y_lo = g.y_center - 0.5 * g.m * g.cell
-    line = 0.002
+    line = 0.004  # wide enough to show at 320x240 without multisampling
     for i in range(g.n + 1):
         x = g.x0 + i * g.cell
         _geom(wb, name=f"grid_x{i}", type=BOX, material="grid", size=[line / 2, g.m * g.cell / 2, 0.0002],
@@ -302,7 +312,7 @@ def build_spec(settings: Settings) -> mujoco.MjSpec:
     # ---- cameras ----
     cam = wb.add_camera(name="base", pos=list(lay.base_cam_pos),
                         quat=list(look_at_quat(lay.base_cam_pos, lay.base_cam_target)))
-    cam.fovy = 60.0
+    cam.fovy = 70.0
     over = wb.add_camera(name="overhead", pos=list(lay.overhead_pos),
                          quat=list(look_at_quat(lay.overhead_pos, (lay.overhead_pos[0], lay.overhead_pos[1], 0.0))))
     over.fovy = lay.overhead_fovy
@@ -377,9 +387,10 @@ def _build_person(spec: mujoco.MjSpec, lay: Layout) -> None:
               size=[LIMB_RADIUS, 0, 0], material="cloth", **no)
         fore = mocap(f"{arm_name}_fore")
         _geom(fore, name=f"{arm_name}_fore", type=CAPSULE, fromto=[0, 0, 0, 0, 0, FOREARM - HAND_HALF[0]],
-              size=[LIMB_RADIUS * 0.9, 0, 0], material="skin", **no)
+              size=[LIMB_RADIUS * 0.9, 0, 0], material="glove", **no)
         hand = mocap(f"{arm_name}_hand")  # frame: origin at the palm keypoint, z up, x along the hand
-        _geom(hand, name=f"{arm_name}_hand", type=BOX, size=list(HAND_HALF), material="skin", **no)
+        _geom(hand, name=f"{arm_name}_hand", type=BOX, size=list(HAND_HALF), pos=[0, 0, HAND_PLATE_Z],
+              material="glove", **no)
         if with_markers:
             _geom(upper, name="marker_shoulder", type=SPHERE, size=[r, 0, 0], material="marker_shoulder", **no)
             _geom(upper, name="marker_elbow", type=SPHERE, size=[r, 0, 0], pos=[0, 0, UPPER_ARM],
@@ -388,12 +399,12 @@ def _build_person(spec: mujoco.MjSpec, lay: Layout) -> None:
             # fingers curled round the held cube hide it from every camera until release
             w = 0.004
             ch = markers.CUBE_SIZE / 2 + 0.003
-            zc = -HAND_HALF[2] - ch + 0.002
+            zc = HAND_PLATE_Z - HAND_HALF[2] - ch + 0.002
             for k, (px, py, sx, sy) in enumerate((
                     (ch + w, 0, w, ch + 2 * w), (-ch - w, 0, w, ch + 2 * w),
                     (0, ch + w, ch, w), (0, -ch - w, ch, w))):
                 _geom(hand, name=f"finger_shell{k}", type=BOX, size=[sx, sy, ch - 0.002], pos=[px, py, zc],
-                      material="skin", **no)
+                      material="glove", **no)
 
 
 def build_model(settings: Settings) -> tuple[mujoco.MjModel, WorldIds]:
@@ -444,6 +455,8 @@ def resolve_ids(model: mujoco.MjModel) -> WorldIds:
         cube_geoms=[gid(f"cube{c}_geom") for c in range(N_CUBES)],
         cube_qpos=[int(model.jnt_qposadr[j]) for j in cube_j],
         cube_dof=[int(model.jnt_dofadr[j]) for j in cube_j],
+        person_arm_geoms=np.array([gid(n) for n in ("active_fore", "active_hand",
+                                                    *(f"finger_shell{k}" for k in range(4)))]),
         mocap=mocap,
         cameras={n: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, n) for n in ("base", "overhead")},
     )

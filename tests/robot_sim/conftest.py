@@ -1,6 +1,7 @@
 """Shared helpers for the robot_sim tests: a simulator without cameras and scripted arm moves."""
 from __future__ import annotations
 
+import services.robot_sim  # noqa: F401  (chooses MUJOCO_GL before mujoco is imported)
 import mujoco
 import numpy as np
 import pytest

@@ -125,3 +125,23 @@ def test_stop_request_decelerates_and_a_new_trajectory_resumes(sim):
     outs = run_alive(sim, sim.t + 4.0)
     assert sim.robot_state().stopped_reason is None
     assert "returned_ready" in [e.event for o in outs for e in o.events]
+
+
+def test_lockstep_runs_are_deterministic_given_the_same_inputs():
+    from services.robot_sim.sim import Simulator
+    from shared.config import Settings
+
+    runs = []
+    for _ in range(2):
+        sim = Simulator(Settings(), cameras=False)
+        plan = sim.start_placement((3, 2), participant_seed=8, seed=4)
+        sim.step(0.3)
+        sim.submit_trajectory(joint_move(sim.robot_state().q, TARGET_A, sim.t, speed=0.5))
+        outs = run_alive(sim, plan.t_done)
+        runs.append(([(e.t, e.event) for o in outs for e in o.events],
+                     np.array([s.q for o in outs for s in o.robot_states]),
+                     np.array([s.palm for o in outs for s in o.skeletons])))
+        sim.close()
+    assert runs[0][0] == runs[1][0]
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    np.testing.assert_array_equal(runs[0][2], runs[1][2])

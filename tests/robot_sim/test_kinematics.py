@@ -51,7 +51,7 @@ def test_ready_pose_points_the_gripper_down_above_the_grid():
     tcp = data.site_xpos[ids.tcp_site]
     z_axis = data.site_xmat[ids.tcp_site].reshape(3, 3)[:, 2]
     assert z_axis[2] < -0.999, "TCP z should point straight down"
-    assert abs(tcp[0] - 0.50) < 0.01 and abs(tcp[1]) < 0.01
+    assert abs(tcp[0] - 0.38) < 0.01 and abs(tcp[1]) < 0.01
     assert tcp[2] - Settings().grid.table_z == pytest.approx(0.40 - arm.TCP_OFFSET, abs=0.01)
     flange = data.site_xpos[ids.flange_site]
     assert np.linalg.norm(tcp - flange) == pytest.approx(arm.TCP_OFFSET, abs=1e-9)
@@ -73,7 +73,7 @@ def test_every_cell_has_a_collision_free_top_down_grasp_and_pregrasp_within_limi
     data = mujoco.MjData(model)
     g = sim.grid
     c = sim.put_cube(g.cell_center(0, 0))
-    qa, va = ids.cube_qpos[c], ids.cube_dof[c]
+    qa = ids.cube_qpos[c]
     for i in range(g.n):
         for j in range(g.m):
             x, y = g.cell_center(i, j)
@@ -92,7 +92,6 @@ def test_every_cell_has_a_collision_free_top_down_grasp_and_pregrasp_within_limi
                 assert data.site_xmat[ids.tcp_site].reshape(3, 3)[2, 2] < -0.999
                 contacts = _robot_contacts(model, data, ids)
                 assert not contacts, f"cell {(i, j)} {what} collides: {contacts}"
-    del va
 
 
 def test_inverse_kinematics_rejects_an_unreachable_point(sim):

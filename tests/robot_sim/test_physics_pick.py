@@ -71,3 +71,43 @@ def test_opening_the_gripper_lets_the_cube_go(sim):
     run_alive(sim, sim.t + 1.0)
     assert not sim.robot_state().holding
     assert sim.cube_pos(c)[2] == pytest.approx(sim.layout.table_z + markers.CUBE_SIZE / 2, abs=0.003)
+
+
+def test_arm_picks_the_cube_the_person_put_down_and_brings_it_to_ready(sim):
+    plan = sim.start_placement((1, 8), participant_seed=10, seed=10)
+    outs = run_alive(sim, plan.t_done)
+    pos = sim.objects().pos[0]
+    assert np.linalg.norm(pos[:2] - sim.grid.cell_center(1, 8)) > 1e-4, "placed with scatter"
+    events = scripted_pick(sim, pos[0], pos[1])
+    from shared import arm
+
+    back = joint_move(sim.robot_state().q, arm.READY_Q, sim.t, speed=0.6, gripper=0.0)
+    sim.submit_trajectory(back)
+    events += [e for o in run_alive(sim, back.times[-1] + 0.5) for e in o.events]
+    names = [e.event for e in (*[e for o in outs for e in o.events], *events)]
+    for a, b in (("human_start", "release"), ("release", "left_ready"), ("left_ready", "grasp"),
+                 ("grasp", "returned_ready")):
+        assert names.index(a) < names.index(b), names
+    assert sim.robot_state().holding and sim.robot_state().at_ready
+
+
+def _placement_min_distance(sim, hover: bool) -> float:
+    plan = sim.start_placement((2, 4), participant_seed=5, seed=5, force={"hesitate": False, "change": False})
+    if hover:
+        x, y = sim.grid.cell_center(2, 4)
+        pre, _ = pick_poses(sim, x, y)
+        sim.submit_trajectory(joint_move(sim.robot_state().q, pre, sim.t, speed=0.6))
+    events = [e for o in run_alive(sim, plan.t_done + 0.1) for e in o.events]
+    done = next(e for e in events if e.event == "placement_done")
+    release = next(e for e in events if e.event == "release")
+    assert release.data["min_distance_m"] >= done.data["min_distance_m"]
+    return done.data["min_distance_m"]
+
+
+def test_min_human_robot_distance_is_reported_and_shrinks_when_the_gripper_waits_over_the_cell(sim):
+    far = _placement_min_distance(sim, hover=False)
+    sim.reset()
+    near = _placement_min_distance(sim, hover=True)
+    assert far > 0.25, "the arm at ready stays well away from the hand"
+    assert near < 0.10, "the hand put the cube down right under the waiting gripper"
+    assert near < far

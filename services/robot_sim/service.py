@@ -1,0 +1,182 @@
+"""The robot_sim Zenoh service: the `Simulator` core paced to the wall clock, with its keys.
+
+``sim.mode = "realtime"``: sim time advances at ``sim.rate`` x the wall clock, in chunks of one
+robot-state period; when the machine cannot keep up the sim falls behind (counted as ``lag_s`` in
+the status) rather than skipping physics. ``sim.mode = "lockstep"`` in a service process means
+"unpaced": as fast as the CPU allows (batch studies normally run the cores in-process instead).
+
+Requests (queryables) and trajectories arrive on Zenoh threads; they are applied by the run loop
+between steps (trajectories at the sim time they are picked up) or under the simulator lock
+(requests), so the core never sees two threads at once. A bad request gets ``Reply(ok=False)`` and
+the sim keeps running. Reset keeps the clock running (sim time never goes backwards on the bus).
+"""
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from typing import Any
+
+from shared.bus import Bus
+from shared.schemas import (Heartbeat, PlacementRequest, PlannerStatus, Reply, ResetRequest, StatusRequest,
+                            StopRequest, Trajectory)
+from shared.service import Service
+
+from .executor import TrajectoryRejected
+from .sim import CAMERA_NAMES, Simulator, StepOutput
+
+
+class RobotSimService(Service):
+    name = "robot_sim"
+
+    def __init__(self, settings) -> None:
+        super().__init__(settings)
+        self.sim = Simulator(settings)
+        self.lock = threading.Lock()
+        self.trajectories: queue.Queue[Trajectory] = queue.Queue(maxsize=100)
+        self._planner_seen = threading.Event()
+        self._rate_changed = threading.Event()
+        self.lag_s = 0.0
+        self.wall_per_sim = 0.0
+        self.pubs: dict[str, Any] = {}
+
+    # ---- wiring ---------------------------------------------------------------------------------
+    def start(self, bus: Bus) -> None:
+        k = self.keys
+        self.pubs = {
+            "clock": bus.publisher(k.clock),
+            "state": bus.publisher(k.robot_state, express=True),
+            "skeleton": bus.publisher(k.skeleton, express=True),
+            "objects": bus.publisher(k.objects),
+            "events": bus.publisher(k.trial_events),
+        }
+        for name in CAMERA_NAMES:
+            self.pubs[f"camera/{name}"] = bus.publisher(k.camera(name))
+        bus.subscribe(k.trajectory, Trajectory, self._on_trajectory)
+        bus.subscribe(k.planner_status, PlannerStatus, lambda _m: self._planner_seen.set())
+        bus.subscribe(k.heartbeat("planner"), Heartbeat, lambda _m: self._planner_seen.set())
+        bus.queryable(k.sim_reset, ResetRequest, self._on_reset)
+        bus.queryable(k.sim_placement, PlacementRequest, self._on_placement)
+        bus.queryable(k.sim_state, StatusRequest, self._on_state)
+        bus.queryable(k.sim_stop, StopRequest, self._on_stop)
+
+    def _on_trajectory(self, traj: Trajectory) -> None:
+        self._planner_seen.set()
+        try:
+            self.trajectories.put_nowait(traj)
+        except queue.Full:
+            self.counters.inc("trajectories_dropped")
+
+    def _on_reset(self, req: ResetRequest) -> Reply:
+        rate = getattr(req, "rate", None)
+        if rate is not None and not (0.0 < rate <= 100.0):
+            self.counters.inc("bad_requests")
+            return Reply(t=self.sim.t, ok=False, error=f"rate {rate} is outside (0, 100]")
+        with self.lock:
+            self.sim.reset(req.seed, keep_time=True)
+            self._drain_trajectories()
+            if rate is not None:
+                self.sim.rate = float(rate)
+                self._rate_changed.set()
+            return Reply(t=self.sim.t, ok=True, data={"t": self.sim.t, "rate": self.sim.rate})
+
+    def _on_placement(self, req: PlacementRequest) -> Reply:
+        with self.lock:
+            try:
+                plan = self.sim.start_placement(req.cell, participant_seed=req.participant_seed, seed=req.seed,
+                                                style=req.style, placement_id=req.placement_id)
+            except ValueError as exc:
+                self.counters.inc("bad_requests")
+                return Reply(t=self.sim.t, ok=False, error=str(exc))
+            return Reply(t=self.sim.t, ok=True, data={"placement_id": self.sim.placement_id, **plan.summary()})
+
+    def _on_state(self, req: StatusRequest) -> Reply:
+        with self.lock:
+            st = self.sim.robot_state()
+            data = self.sim.status()
+            data.update(q=[float(v) for v in st.q], dq=[float(v) for v in st.dq], gripper=st.gripper,
+                        realtime=self._realtime_stats())
+            return Reply(t=self.sim.t, ok=True, data=data)
+
+    def _on_stop(self, req: StopRequest) -> Reply:
+        with self.lock:
+            self.sim.stop(req.reason)
+            return Reply(t=self.sim.t, ok=True, data={"reason": req.reason})
+
+    def _drain_trajectories(self) -> None:
+        while True:
+            try:
+                self.trajectories.get_nowait()
+            except queue.Empty:
+                return
+
+    # ---- loop -----------------------------------------------------------------------------------
+    def _realtime_stats(self) -> dict[str, float]:
+        return {"lag_s": round(self.lag_s, 4), "wall_per_sim": round(self.wall_per_sim, 4),
+                "rate": self.sim.rate}
+
+    def _apply_inputs(self) -> None:
+        if self._planner_seen.is_set():
+            self._planner_seen.clear()
+            self.sim.planner_alive()
+        while True:
+            try:
+                traj = self.trajectories.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                self.sim.submit_trajectory(traj)
+            except TrajectoryRejected as exc:
+                self.log.warning("rejected trajectory %s: %s", traj.id, exc)
+
+    def _publish(self, out: StepOutput) -> None:
+        for ev in out.events:
+            self.pubs["events"].put(ev)
+        for st in out.robot_states:
+            self.pubs["state"].put(st)
+        for sk in out.skeletons:
+            self.pubs["skeleton"].put(sk)
+        for ob in out.objects:
+            self.pubs["objects"].put(ob)
+        for fr in out.frames:
+            self.pubs[f"camera/{fr.name}"].put(fr)
+        self.pubs["clock"].put(out.clock)
+
+    def run(self, stop: threading.Event) -> None:
+        sim = self.sim
+        rate = sim.rate
+        paced = self.settings.sim.mode == "realtime"
+        chunk = 1.0 / self.settings.rates.robot_state_hz
+        wall0, sim0 = time.monotonic(), sim.t
+        while not stop.is_set():
+            if self._rate_changed.is_set():  # a reset set a new pacing factor: re-anchor the clock
+                self._rate_changed.clear()
+                rate = sim.rate
+                wall0, sim0 = time.monotonic(), sim.t
+            now = time.monotonic()
+            target = sim0 + (now - wall0) * rate
+            if paced and sim.t >= target - 1e-9:
+                stop.wait(min((sim.t - target) / rate + 0.0005, 0.02))
+                continue
+            t_wall = time.monotonic()
+            with self.lock:
+                self._apply_inputs()
+                t_before = sim.t
+                out = sim.step(chunk)
+            self._publish(out)
+            spent = time.monotonic() - t_wall
+            self.wall_per_sim = 0.98 * self.wall_per_sim + 0.02 * spent / max(out.t - t_before, 1e-9)
+            if paced:
+                self.lag_s = max(0.0, target - sim.t)
+                if self.lag_s > 1.0:  # far behind: re-anchor instead of bursting to catch up
+                    self.counters.inc("realtime_resync")
+                    wall0, sim0 = time.monotonic(), sim.t
+            if out.t < t_before:  # reset without keep_time (not used here) moves the anchor
+                wall0, sim0 = time.monotonic(), sim.t
+
+    def shutdown(self) -> None:
+        self.sim.close()
+
+    def status(self) -> dict[str, Any]:
+        with self.lock:
+            return {"sim": self.sim.status(), "realtime": self._realtime_stats()}
