@@ -2,8 +2,8 @@
 
 `.venv/bin/python -m bench.perception [--frames N]` prints a table and writes
 bench/results/perception.json. Camera frames are rendered once up front (rendering is the
-simulator's cost, not perception's) from our own test scene (tests/perception/synthetic.py); the
-timed part is exactly what the service does per input: `PerceptionCore.on_skeleton`,
+simulator's cost, not perception's) from one simulated placement (services/robot_sim) when it is
+importable, else from our own test scene (tests/perception/synthetic.py); the timed part is exactly what the service does per input: `PerceptionCore.on_skeleton`,
 `on_base_frame` (marker keypoints + features) and `on_overhead_frame` (cube detection), and,
 separately, the same plus decoding the msgpack payload. Floor (issue 4): camera mode <= 10 ms per
 frame at 320x240.
@@ -78,9 +78,34 @@ def _frames(width: int, height: int, n: int) -> tuple[list[CameraFrame], list[Ca
     return base, over
 
 
+def _sim_frames(width: int, height: int, n: int):
+    """Frames and skeletons of one simulated placement (services/robot_sim), or None without it."""
+    try:
+        from services.robot_sim.sim import Simulator
+    except Exception:  # the simulator is optional for this benchmark
+        return None
+    settings = Settings(sim={"camera_width": width, "camera_height": height})
+    sim = Simulator(settings, cameras=False)
+    try:
+        sim.reset(0)
+        plan = sim.start_placement((2, 3), participant_seed=7, seed=42)
+        dt = max(plan.t_done + 0.5, 1.0) / n
+        base, over, sks = [], [], []
+        for _ in range(n):
+            sim.step(dt, render=False)
+            base.append(sim.render("base"))
+            over.append(sim.render("overhead"))
+            sks.append(sim.skeleton())
+        return base, over, sks
+    finally:
+        sim.close()
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=600, help="timed frames per row")
+    ap.add_argument("--scene", choices=("auto", "sim", "synthetic"), default="auto",
+                    help="frames from services/robot_sim (auto: when importable) or our test scene")
     args = ap.parse_args(argv)
     rows = []
 
@@ -88,14 +113,29 @@ def main(argv=None) -> dict:
         rows.append({"case": name, "frames": int(len(ms)), "p50_ms": float(np.percentile(ms, 50)),
                      "p99_ms": float(np.percentile(ms, 99)), "mean_ms": float(ms.mean()), "note": note})
 
+    scene = args.scene
+    sim_data = {}
+    if scene in ("auto", "sim"):
+        for w, h in ((320, 240), (640, 480)):
+            got = _sim_frames(w, h, 48)
+            if got is None:
+                if scene == "sim":
+                    raise SystemExit("services/robot_sim is not importable")
+                break
+            sim_data[(w, h)] = got
+        scene = "sim" if sim_data else "synthetic"
     truth = PerceptionCore(Settings(perception={"source": "truth"}))
-    sks = _skeletons(args.frames)
+    sks = sim_data[(320, 240)][2] if scene == "sim" else _skeletons(args.frames)
+    if scene == "sim":  # the placement's skeletons again and again, with time running on
+        period = sks[-1].t - sks[0].t + 1.0 / 30
+        sks = [HumanSkeleton(**{**vars(sks[k % len(sks)]), "t": sks[k % len(sks)].t + period * (k // len(sks))})
+               for k in range(args.frames)]
     row("truth mode: skeleton -> features", _time(truth.on_skeleton, sks, args.frames), "default sensing model")
     payloads = [s.encode() for s in sks]
     row("truth mode incl. msgpack decode", _time(lambda b: truth.on_skeleton(HumanSkeleton.decode(b)),
                                                  payloads, args.frames))
     for w, h in ((320, 240), (640, 480)):
-        base, over = _frames(w, h, 24)
+        base, over = sim_data[(w, h)][:2] if scene == "sim" else _frames(w, h, 24)
         cam = PerceptionCore(Settings(perception={"source": "camera"}))
         row(f"camera mode {w}x{h}: RGB-D -> features", _time(cam.on_base_frame, base, args.frames))
         enc = [f.encode() for f in base]
@@ -104,12 +144,14 @@ def main(argv=None) -> dict:
         row(f"overhead detection {w}x{h}", _time(cam.on_overhead_frame, over, args.frames), "cube in view")
     cam320 = next(r for r in rows if r["case"] == "camera mode 320x240: RGB-D -> features")
     result = {
+        "scene": scene,
         "machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
                     "cores": os.cpu_count()},
         "rows": rows,
         "floor": {"camera_320x240_ms": FLOOR_CAMERA_MS, "measured_p99_ms": cam320["p99_ms"],
                   "met": cam320["p99_ms"] <= FLOOR_CAMERA_MS},
     }
+    print(f"frames from: {'services/robot_sim Simulator' if scene == 'sim' else 'tests/perception/synthetic.py'}")
     print(f"{'case':42s} {'frames':>6s} {'p50 ms':>8s} {'p99 ms':>8s} {'mean ms':>8s}")
     for r in rows:
         print(f"{r['case']:42s} {r['frames']:6d} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f} {r['mean_ms']:8.3f}")

@@ -342,7 +342,7 @@ class TrialEvent(Message):
 # =============================================================================================
 @dataclass(kw_only=True)
 class Features(Message):
-    """``perception/features``: the paper's feature vector for one frame (docs/perception.md)."""
+    """``perception/features``: the paper's feature vector for one frame (services/perception/README.md)."""
 
     f: np.ndarray = array("<f4", ("K",), finite=False)
     valid: np.ndarray = array("|b1", ("K",))

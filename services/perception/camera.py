@@ -1,16 +1,21 @@
 """Camera-mode keypoints: the person's colour markers found in an RGB-D frame with OpenCV.
 
-Each marker of `shared.markers.MARKER_RGBA` is a flat-coloured sphere of radius `MARKER_RADIUS`.
-Per colour: `cv2.inRange` threshold, the largest connected blob, and a visibility test (the blob
-must cover `min_visible_frac` of the disc that a sphere at its depth projects to, else the marker
-is occluded and its keypoint is invalid - never guessed). The sphere centre lies on the ray through
-the blob centroid; its range follows exactly from each blob pixel's depth (ray-sphere geometry) and
-the median is taken. Camera points go to the world with `world_from_camera` (OpenCV convention).
-The head pose is the rigid fit (Kabsch) of the three face markers to their head-frame positions.
-No Zenoh here.
+Each marker of `shared.markers.MARKER_RGBA` is a flat-coloured sphere (body markers
+`MARKER_RADIUS`, face markers `FACE_MARKER_RADIUS`). Per colour: `cv2.inRange` threshold and the
+largest connected blob. The sphere centre starts on the ray through the blob centroid at the range
+that each blob pixel's depth implies (exact ray-sphere geometry, median), and is refined by a
+known-radius sphere fit to the blob's 3-D points, so a marker half hidden by its own hand or limb
+is still measured at its centre. A marker whose blob covers less than `min_visible_frac` of its
+projected disc, or whose fit is poor (`max_fit_rms_m`), is occluded: its keypoint is invalid,
+never guessed. Camera points go to the world with `world_from_camera` (OpenCV convention).
+
+The head pose is the rigid fit (Kabsch) of the three face markers to the face model. With the
+nose and one cheek only (the other cheek turned away from the camera), the pose without head roll
+that maps both is used (`head_no_roll_fallback`); with fewer, the head is invalid. No Zenoh here.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -152,17 +157,63 @@ class MarkerKeypointDetector:
             return None  # the centre must lie behind the seen surface
         return c
 
-    def head_pose(self, hits: dict[str, MarkerHit | None]) -> tuple[np.ndarray, np.ndarray] | None:
-        """(head position, head rotation matrix) from the three face markers, or None."""
-        if any(hits.get(n) is None for n in FACE_MARKERS):
+    def head_pose(self, hits: dict[str, MarkerHit | None],
+                  camera_pos: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+        """(head position, head rotation matrix) from the face markers, or None.
+
+        Three markers: their rigid fit. Two (the nose and one cheek; the other cheek turned away):
+        the pose without head roll that maps both (`config.head_no_roll_fallback`), choosing, of
+        the two such poses, the one that faces the camera and turns the missing cheek away from it.
+        """
+        seen = [n for n in FACE_MARKERS if hits.get(n) is not None]
+        if len(seen) == 3:
+            observed = np.stack([hits[n].world for n in FACE_MARKERS])  # type: ignore[union-attr]
+            r, t = rigid_fit(self.face_model, observed)
+            return t, r
+        if len(seen) == 2 and "nose" in seen and self.config.head_no_roll_fallback and camera_pos is not None:
+            return self._head_pose_no_roll(hits, seen, camera_pos)
+        return None
+
+    def _head_pose_no_roll(self, hits, seen, camera_pos) -> tuple[np.ndarray, np.ndarray] | None:
+        idx = [FACE_MARKERS.index(n) for n in seen]
+        m_a, m_b = self.face_model[idx[0]], self.face_model[idx[1]]
+        o_a, o_b = hits[seen[0]].world, hits[seen[1]].world
+        v_m, v_o = m_b - m_a, o_b - o_a
+        if abs(np.linalg.norm(v_o) - np.linalg.norm(v_m)) > 0.01:
+            return None  # the two points do not fit the face model
+        d = v_o / np.linalg.norm(v_o)
+        a, b, c = v_m[2], -v_m[0], np.linalg.norm(v_m) * d[2]
+        rho = math.hypot(a, b)
+        if rho < 1e-9 or abs(c) > rho * 1.02:
             return None
-        observed = np.stack([hits[n].world for n in FACE_MARKERS])  # type: ignore[union-attr]
-        r, t = rigid_fit(self.face_model, observed)
-        return t, r
+        alpha, beta = math.atan2(b, a), math.acos(float(np.clip(c / rho, -1.0, 1.0)))
+        missing = [n for n in FACE_MARKERS if n not in seen][0]
+        m_miss = self.face_model[FACE_MARKERS.index(missing)]
+        best, best_score = None, -np.inf
+        for phi in (alpha + beta, alpha - beta):
+            ry = np.array([[math.cos(phi), 0, math.sin(phi)], [0, 1, 0], [-math.sin(phi), 0, math.cos(phi)]])
+            w = ry @ v_m
+            if math.hypot(w[0], w[1]) < 1e-9:
+                continue
+            psi = math.atan2(d[1], d[0]) - math.atan2(w[1], w[0])
+            rz = np.array([[math.cos(psi), -math.sin(psi), 0], [math.sin(psi), math.cos(psi), 0], [0, 0, 1]])
+            r = rz @ ry
+            t = 0.5 * ((o_a - r @ m_a) + (o_b - r @ m_b))
+            to_cam = camera_pos - t
+            to_cam /= np.linalg.norm(to_cam)
+            facing = float(r[:, 0] @ to_cam)
+            if facing <= 0.0:
+                continue  # the face would point away from the camera that sees it
+            # the visible markers should face the camera more than the missing one does
+            vis = min(float((r @ self.face_model[i]) @ to_cam) for i in idx)
+            score = vis - float((r @ m_miss) @ to_cam)
+            if score > best_score:
+                best, best_score = (t, r), score
+        return best
 
     def detect(self, frame: CameraFrame, placement_id: int | None = None) -> Keypoints:
         hits = self.find_markers(frame)
-        pose = self.head_pose(hits)
+        pose = self.head_pose(hits, frame.world_from_camera[:3, 3])
         kp = Keypoints(t=frame.t, frame=frame.frame, placement_id=placement_id, extra={"hits": hits})
         kp.palm, kp.elbow, kp.shoulder = (None if hits[n] is None else hits[n].world for n in BODY_MARKERS)
         if pose is not None:

@@ -3,17 +3,18 @@
 Per frame (`find_resting_cubes`): the pixels whose world height (planar depth, K and
 `world_from_camera`) is that of a resting cube's top (table_z + CUBE_SIZE) and whose colour is
 wood-like (the hue of `CUBE_RGBA`, moderately saturated; loose, since lighting shifts it) form
-blobs. A blob is a *resting* cube when it covers at least `area_min_frac` and at most 1.6 of a face
-(each pixel's footprint on the horizontal plane is computed exactly), fits within a face's corner
-radius, and no foreign object (a hand, the palm marker, fingers) is within `hand_clear_m` of it
-below `hand_clear_height_m`. Its position is the centroid of the top-face points, at the cube's centre
-height. A cube in a hand is either above the table, partly covered, or next to the hand, so it
-fails one of these tests.
+blobs. A blob is a *resting* cube when it covers at least `area_min_frac` and at most 1.6 of a
+face (each pixel's footprint on the horizontal plane is computed exactly) and fits within a face's
+corner radius. Its position is the centroid of the top-face points, at the cube's centre height.
+It is flagged when a foreign object (a hand, the palm marker, fingers) is within `hand_clear_m`
+of it below `hand_clear_height_m`. A cube in a hand is above the table, covered, or beside it.
 
 `ObjectDetector.step(frame)` debounces: `detected` after `debounce_frames` consecutive frames with
-a resting cube within `stable_tol_m` of the first; once detected, `cleared` only after
-`clear_frames` frames in which the spot is visibly empty (the table is seen there): an occluded
-spot (the gripper above it) keeps the detection. No Zenoh here.
+a resting cube within `stable_tol_m` of the first and no foreign object near it, or, with a
+foreign object near, once the cube has stayed put for `hand_veto_s` (a hand holding a cube on the
+table does not stay still that long; a hand resting beside a placed cube does). Once detected,
+`cleared` only after `clear_frames` frames in which the spot is visibly empty (the table is seen
+there): an occluded spot (the gripper above it) keeps the detection. No Zenoh here.
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ import numpy as np
 
 from shared.config import DetectionConfig, GridConfig
 from shared.markers import CUBE_RGBA, CUBE_SIZE
-from shared.schemas import CameraFrame, ObjectDetection
+from shared.schemas import CameraFrame, ObjectDetection, ObjectTruth
 
 
 @dataclass
@@ -34,6 +35,7 @@ class CubeSighting:
     pos: np.ndarray  # centre, world frame, metres
     top_area_frac: float  # visible top area / CUBE_SIZE^2
     pixels: int
+    hand_near: bool = False  # a foreign object (a hand?) is within hand_clear_m
 
 
 def _hsv_of(rgba) -> np.ndarray:
@@ -125,7 +127,8 @@ class CubeFinder:
         hi = np.array([min(hi_h, 179), cfg.sat_range[1], 255], dtype=np.uint8)
         mask = cv2.inRange(hsv, lo, hi)
         if lo_h < 0:  # the hue wraps around red
-            mask |= cv2.inRange(hsv, np.array([180 + lo_h, lo[1], lo[2]], np.uint8), np.array([179, hi[1], 255], np.uint8))
+            mask |= cv2.inRange(hsv, np.array([180 + lo_h, lo[1], lo[2]], np.uint8),
+                                np.array([179, hi[1], 255], np.uint8))
         return mask
 
     def top_mask(self, frame: CameraFrame, dp: "_Deprojector") -> np.ndarray:
@@ -149,8 +152,7 @@ class CubeFinder:
             x0, y0 = stats[lab, cv2.CC_STAT_LEFT], stats[lab, cv2.CC_STAT_TOP]
             w, h = stats[lab, cv2.CC_STAT_WIDTH], stats[lab, cv2.CC_STAT_HEIGHT]
             vs, us = np.nonzero(labels[y0:y0 + h, x0:x0 + w] == lab)
-            pts, ok, foot = dp.world(us + x0, vs + y0)
-            top = ok
+            pts, top, foot = dp.world(us + x0, vs + y0)  # all at the top's height (the mask)
             frac = float(foot[top].sum()) / self.size ** 2
             if frac < cfg.area_min_frac:
                 self.last_rejects.append(f"top area {frac:.2f} of a face")
@@ -164,10 +166,10 @@ class CubeFinder:
                 self.last_rejects.append(f"top extent {extent:.3f} m: not a cube face")
                 continue
             pos = np.array([xy[0], xy[1], self.table_z + 0.5 * self.size])
-            if self._something_near(dp, pos):
+            near = self._something_near(dp, pos)
+            if near:
                 self.last_rejects.append("a foreign object is near")
-                continue
-            out.append(CubeSighting(pos=pos, top_area_frac=frac, pixels=int(top.sum())))
+            out.append(CubeSighting(pos=pos, top_area_frac=frac, pixels=int(top.sum()), hand_near=near))
         return out
 
     def _something_near(self, dp: _Deprojector, pos: np.ndarray) -> bool:
@@ -209,10 +211,10 @@ class ObjectDetector:
     def reset(self) -> None:
         self.pos: np.ndarray | None = None  # the detected cube, None while nothing is reported
         self.cell: list[int] | None = None
-        self._pending: list[np.ndarray] = []
+        self._pending: list[tuple[float, CubeSighting]] = []
         self._empty_frames = 0
         self._last_t: float | None = None
-        self.counters = {"detected": 0, "cleared": 0, "off_grid": 0}
+        self.counters = {"detected": 0, "cleared": 0, "off_grid": 0, "detected_beside_hand": 0}
 
     @property
     def detected(self) -> bool:
@@ -227,6 +229,25 @@ class ObjectDetector:
             return self._step_idle(frame.t, sightings)
         return self._step_detected(frame, sightings)
 
+    def step_truth(self, objects: ObjectTruth) -> ObjectDetection:
+        """The same debounced events from the simulator's object truth instead of the camera
+        (`detection.source = "truth"`, for runs without rendering): a cube not held by anyone whose
+        centre is at the resting height counts as seen resting; nothing else is seen."""
+        if self._last_t is not None and objects.t < self._last_t:
+            self.reset()
+        self._last_t = objects.t
+        rest_z = self.grid.table_z + 0.5 * self.finder.size
+        sightings = [CubeSighting(pos=np.asarray(p, dtype=float), top_area_frac=1.0, pixels=0)
+                     for p, by_h, by_r in zip(objects.pos, objects.held_by_human, objects.held_by_robot)
+                     if not by_h and not by_r and abs(p[2] - rest_z) < self.config.height_tol_m]
+        if self.pos is None:
+            return self._step_idle(objects.t, sightings)
+        if any(np.linalg.norm(s.pos - self.pos) < 2 * self.config.stable_tol_m for s in sightings):
+            self._empty_frames = 0
+            return self._msg(objects.t, "update")
+        self._empty_frames += 1
+        return self._maybe_clear(objects.t)
+
     def _msg(self, t: float, event: str) -> ObjectDetection:
         pos = self.pos if self.pos is not None else np.zeros(3)
         return ObjectDetection(t=t, detected=self.pos is not None, event=event,  # type: ignore[arg-type]
@@ -237,18 +258,23 @@ class ObjectDetector:
         if not sightings:
             self._pending = []
             return self._msg(t, "update")
+        chosen = None
         if self._pending:
-            ref = self._pending[0]
+            ref = self._pending[0][1].pos
             near = [s for s in sightings if np.linalg.norm(s.pos - ref) < cfg.stable_tol_m]
-            if near:
-                self._pending.append(near[0].pos)
-            else:
-                self._pending = [sightings[0].pos]
-        else:
-            self._pending = [sightings[0].pos]
-        if len(self._pending) < cfg.debounce_frames:
+            chosen = near[0] if near else None
+        if chosen is None:
+            self._pending = []
+            chosen = min(sightings, key=lambda s: s.hand_near)
+        self._pending.append((t, chosen))
+        recent = self._pending[-cfg.debounce_frames:]
+        clear = len(recent) == cfg.debounce_frames and not any(s.hand_near for _, s in recent)
+        # a cube that stays put for hand_veto_s is resting even with a hand beside it (a hand that
+        # holds a cube on the table does not stay still that long)
+        waited = len(self._pending) >= cfg.debounce_frames and t - self._pending[0][0] >= cfg.hand_veto_s
+        if not (clear or waited):
             return self._msg(t, "update")
-        pos = np.mean(self._pending, axis=0)
+        pos = np.mean([s.pos for _, s in recent], axis=0)
         self._pending = []
         cell = self.grid.cell_of(float(pos[0]), float(pos[1]))
         if cell is None:
@@ -256,6 +282,8 @@ class ObjectDetector:
             return self._msg(t, "update")
         self.pos, self.cell, self._empty_frames = pos, list(cell), 0
         self.counters["detected"] += 1
+        if not clear:
+            self.counters["detected_beside_hand"] += 1
         return self._msg(t, "detected")
 
     def _step_detected(self, frame: CameraFrame, sightings: list[CubeSighting]) -> ObjectDetection:
@@ -266,9 +294,12 @@ class ObjectDetector:
             return self._msg(frame.t, "update")
         if self.finder.spot_is_empty(frame, self.pos):
             self._empty_frames += 1
-        if self._empty_frames < cfg.clear_frames:
-            return self._msg(frame.t, "update")
-        msg = self._msg(frame.t, "cleared")
+        return self._maybe_clear(frame.t)
+
+    def _maybe_clear(self, t: float) -> ObjectDetection:
+        if self._empty_frames < self.config.clear_frames:
+            return self._msg(t, "update")
+        msg = self._msg(t, "cleared")
         msg.detected = False
         self.pos, self.cell, self._empty_frames = None, None, 0
         self.counters["cleared"] += 1

@@ -2,8 +2,8 @@
 
 `PerceptionCore` is what the service wraps and what lockstep batch studies call in-process:
 `on_skeleton` (truth mode: sensing model, then features), `on_base_frame` (camera mode: marker
-keypoints, then features) and `on_overhead_frame` (object detection). Every output is stamped with
-the `t` of the input it answers.
+keypoints, then features) and `on_overhead_frame` (object detection; `on_objects` when
+`detection.source = "truth"`). Every output is stamped with the `t` of the input it answers.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from services.perception.detection import ObjectDetector
 from services.perception.features import FeatureExtractor
 from services.perception.sensing import SensingModel
 from shared.config import Settings
-from shared.schemas import CameraFrame, Features, HumanSkeleton, ObjectDetection
+from shared.schemas import CameraFrame, Features, HumanSkeleton, ObjectDetection, ObjectTruth
 
 
 class PerceptionCore:
@@ -51,6 +51,10 @@ class PerceptionCore:
 
     def on_overhead_frame(self, frame: CameraFrame) -> ObjectDetection:
         return self.detector.step(frame)
+
+    def on_objects(self, objects: ObjectTruth) -> ObjectDetection:
+        """Detection from the object truth (`perception.detection.source = "truth"`)."""
+        return self.detector.step_truth(objects)
 
     def counters(self) -> dict[str, int]:
         return {**self.sensing.counters, **{f"object_{k}": v for k, v in self.detector.counters.items()}}

@@ -13,7 +13,7 @@ from typing import Any
 
 from services.perception.pipeline import PerceptionCore
 from shared.bus import Bus
-from shared.schemas import CameraFrame, HumanSkeleton, Message, TrialEvent
+from shared.schemas import CameraFrame, HumanSkeleton, Message, ObjectTruth, TrialEvent
 from shared.service import Service
 
 
@@ -49,7 +49,10 @@ class PerceptionService(Service):
         else:
             bus.subscribe(self.keys.camera(cfg.keypoints.camera), CameraFrame, self._enqueue("base"))
             bus.subscribe(self.keys.trial_events, TrialEvent, self._on_event)
-        bus.subscribe(self.keys.camera(cfg.detection.camera), CameraFrame, self._enqueue("overhead"))
+        if cfg.detection.source == "camera":
+            bus.subscribe(self.keys.camera(cfg.detection.camera), CameraFrame, self._enqueue("overhead"))
+        else:
+            bus.subscribe(self.keys.objects, ObjectTruth, self._enqueue("objects"))
 
     def _on_event(self, ev: TrialEvent) -> None:
         if ev.event == "placement_start":
@@ -79,7 +82,8 @@ class PerceptionService(Service):
             self.pub_features.put(self.core.on_base_frame(msg))  # type: ignore[arg-type]
             self.counters.inc("features")
         else:
-            det = self.core.on_overhead_frame(msg)  # type: ignore[arg-type]
+            det = (self.core.on_overhead_frame(msg) if kind == "overhead"  # type: ignore[arg-type]
+                   else self.core.on_objects(msg))  # type: ignore[arg-type]
             self.pub_object.put(det)
             if det.event != "update":
                 self.counters.inc(f"object_{det.event}")

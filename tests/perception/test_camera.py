@@ -81,11 +81,24 @@ def test_a_marker_half_hidden_in_the_hand_is_measured_at_its_centre(scene, detec
     assert np.linalg.norm(hits["palm"].world - ARM["palm"]) < 0.015
 
 
-def test_a_head_turned_so_far_that_a_cheek_is_hidden_gives_no_head_pose_rather_than_a_guess(scene, detector):
-    _place(scene, yaw=120.0)
-    kp = detector.detect(scene.render("base"))
+def test_with_one_cheek_turned_away_the_roll_free_head_pose_is_within_5_degrees(scene, detector):
+    for yaw, pitch in ((125.0, 0.0), (235.0, 15.0), (130.0, 25.0)):
+        rot = _place(scene, yaw=yaw, pitch=pitch)
+        kp = detector.detect(scene.render("base"))
+        hits = kp.extra["hits"]
+        assert sum(hits[n] is None for n in ("cheek_left", "cheek_right")) == 1 and hits["nose"] is not None
+        assert _angle_deg(kp.head_normal, rot.as_matrix()[:, 0]) < 5.0
+        assert np.linalg.norm(kp.head_pos - HEAD) < 0.015
+
+
+def test_without_enough_face_markers_there_is_no_head_pose_rather_than_a_guess(scene):
+    strict = MarkerKeypointDetector(CameraKeypointConfig(head_no_roll_fallback=False))
+    _place(scene, yaw=125.0)
+    kp = strict.detect(scene.render("base"))
+    assert kp.head_normal is None and kp.head_pos is None  # two markers, fallback off
+    _place(scene, yaw=0.0)  # facing away from the camera: no face marker in view
+    kp = MarkerKeypointDetector(CameraKeypointConfig()).detect(scene.render("base"))
     assert kp.head_normal is None and kp.head_pos is None
-    assert kp.extra["hits"]["cheek_right"] is None
     feats = FeatureExtractor(PerceptionConfig(), 0.0).step(kp)
     assert not feats.valid[9:17].any() and np.isnan(feats.f[9:17]).all()
 

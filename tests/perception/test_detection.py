@@ -8,6 +8,7 @@ import pytest
 from services.perception.detection import ObjectDetector
 from shared.config import DetectionConfig, GridConfig
 from shared.markers import CUBE_SIZE
+from shared.schemas import ObjectTruth
 from tests.perception.synthetic import SyntheticScene
 
 GRID = GridConfig()
@@ -85,6 +86,18 @@ def test_a_hand_next_to_the_cube_delays_the_detection_until_it_withdraws(scene):
     assert [m.event for m in msgs].index("detected") == CFG.debounce_frames - 1
 
 
+def test_a_cube_beside_a_hand_that_stays_still_is_reported_after_the_hand_veto_time(scene):
+    _clear(scene)
+    det = ObjectDetector(CFG, GRID)
+    cube = np.array([0.82, 0.0, GRID.table_z + CUBE_SIZE / 2])
+    scene.set_body("cube", cube)
+    scene.set_body("hand", cube + [0.06, 0.0, -CUBE_SIZE / 2 + 0.01])  # a hand resting beside it
+    msgs = _run(det, [scene.render("overhead")] * 45)
+    first = [m.event for m in msgs].index("detected")
+    assert msgs[first].t >= CFG.hand_veto_s and msgs[first - 1].t < CFG.hand_veto_s
+    assert det.counters["detected_beside_hand"] == 1 and msgs[first].cell == list(GRID.cell_of(*cube[:2]))
+
+
 def test_a_moving_cube_is_never_reported(scene):
     _clear(scene)
     det = ObjectDetector(CFG, GRID)
@@ -135,3 +148,21 @@ def test_detection_works_on_a_table_at_another_height_and_a_10_by_20_grid():
         assert abs(msgs[-1].pos[2] - (grid.table_z + CUBE_SIZE / 2)) < 1e-9
     finally:
         sc.close()
+
+
+def _truth(t, pos, by_human=False, by_robot=False):
+    return ObjectTruth(t=t, ids=["cube0"], pos=np.array([pos], float), held_by_human=[by_human],
+                       held_by_robot=[by_robot])
+
+
+def test_truth_source_gives_the_same_debounced_events_without_rendering():
+    det = ObjectDetector(CFG, GRID)
+    rest = (0.61, -0.2, GRID.table_z + CUBE_SIZE / 2)
+    held = [det.step_truth(_truth(k / 30, rest, by_human=True)) for k in range(10)]
+    assert not any(m.detected for m in held)  # in the hand, even at the table
+    moving = [det.step_truth(_truth(0.4 + k / 30, (0.5 + 0.01 * k, 0.0, rest[2]))) for k in range(10)]
+    assert not any(m.detected for m in moving)
+    msgs = [det.step_truth(_truth(1.0 + k / 30, rest)) for k in range(CFG.debounce_frames)]
+    assert msgs[-1].event == "detected" and msgs[-1].cell == list(GRID.cell_of(*rest[:2]))
+    gone = [det.step_truth(_truth(2.0 + k / 30, rest, by_robot=True)) for k in range(CFG.clear_frames)]
+    assert gone[-1].event == "cleared" and not gone[-1].detected
