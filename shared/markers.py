@@ -17,3 +17,14 @@ MARKER_RADIUS = 0.02  # metres
 CUBE_RGBA = (0.76, 0.60, 0.42, 1.0)  # light wood
 CUBE_SIZE = 0.0254  # 1 inch
 TABLE_RGBA = (0.25, 0.25, 0.28, 1.0)
+
+#: the simulated person's head: a sphere of this radius centred on ``head_pos``
+HEAD_RADIUS = 0.09
+#: face markers in the head frame (x forward = head normal, y to the person's left, z up, origin at
+#: the head centre); for a real person these are a per-person calibration
+FACE_MODEL = {
+    "nose": (HEAD_RADIUS, 0.0, 0.0),
+    "cheek_left": (0.6 * HEAD_RADIUS, 0.75 * HEAD_RADIUS, -0.02),
+    "cheek_right": (0.6 * HEAD_RADIUS, -0.75 * HEAD_RADIUS, -0.02),
+}
+FACE_MARKER_RADIUS = 0.8 * MARKER_RADIUS

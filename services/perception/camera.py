@@ -23,6 +23,7 @@ import numpy as np
 
 from services.perception.features import Keypoints
 from shared.config import CameraKeypointConfig
+from shared import markers
 from shared.markers import MARKER_RADIUS, MARKER_RGBA
 from shared.schemas import CameraFrame
 
@@ -30,17 +31,10 @@ _EPS3 = 1e-9 * np.eye(3)
 FACE_MARKERS = ("nose", "cheek_left", "cheek_right")
 BODY_MARKERS = ("palm", "elbow", "shoulder")
 
-#: the face model: head-frame positions (x forward = head normal, y to the person's left, z up, origin
-#: at the head centre) and radii of the face markers. These are the simulated person's
-#: (services/robot_sim builds the same geometry; tests/perception checks they agree); for a real
-#: person they are a per-person calibration passed to `MarkerKeypointDetector`.
-HEAD_RADIUS = 0.09
-FACE_MODEL: dict[str, np.ndarray] = {
-    "nose": np.array([HEAD_RADIUS, 0.0, 0.0]),
-    "cheek_left": np.array([0.6 * HEAD_RADIUS, 0.75 * HEAD_RADIUS, -0.02]),
-    "cheek_right": np.array([0.6 * HEAD_RADIUS, -0.75 * HEAD_RADIUS, -0.02]),
-}
-FACE_MARKER_RADIUS: dict[str, float] = {n: 0.8 * MARKER_RADIUS for n in FACE_MODEL}
+#: the face model (shared/markers.py: the simulated person's face; for a real person a per-person
+#: calibration passed to `MarkerKeypointDetector`) and the face markers' radii
+FACE_MODEL: dict[str, np.ndarray] = {name: np.array(pos) for name, pos in markers.FACE_MODEL.items()}
+FACE_MARKER_RADIUS: dict[str, float] = {n: markers.FACE_MARKER_RADIUS for n in FACE_MODEL}
 
 
 @dataclass

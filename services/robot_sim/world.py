@@ -59,7 +59,7 @@ FINGER_TIP_Z = arm.TCP_OFFSET + markers.CUBE_SIZE / 2 - 0.003  # tips 3 mm above
 UPPER_ARM = 0.30  # shoulder to elbow, metres (adult mean ~0.30-0.33)
 FOREARM = 0.33  # elbow to palm centre
 LIMB_RADIUS = 0.016  # thinner than the 2 cm markers so the markers show
-HEAD_RADIUS = 0.09
+HEAD_RADIUS = markers.HEAD_RADIUS
 HAND_HALF = (0.045, 0.040, 0.008)  # the hand, a plate above the held cube
 #: the plate's centre sits below the palm keypoint (= the palm marker's centre), so the marker shows
 #: from the side as well as from above
@@ -374,12 +374,10 @@ def _build_person(spec: mujoco.MjSpec, lay: Layout) -> None:
     head = mocap("head")  # frame: origin at the head centre, +x the head normal
     _geom(head, name="head", type=SPHERE, size=[HEAD_RADIUS, 0, 0], material="skin", **no)
     r = markers.MARKER_RADIUS
-    _geom(head, name="marker_nose", type=SPHERE, size=[r * 0.8, 0, 0], pos=[HEAD_RADIUS, 0, 0],
-          material="marker_nose", **no)
     # the person's own left/right: with +x forward and +z up, the person's left is +y
-    for side, sgn in (("left", 1.0), ("right", -1.0)):
-        _geom(head, name=f"marker_cheek_{side}", type=SPHERE, size=[r * 0.8, 0, 0],
-              pos=[0.6 * HEAD_RADIUS, sgn * 0.75 * HEAD_RADIUS, -0.02], material=f"marker_cheek_{side}", **no)
+    for name, pos in markers.FACE_MODEL.items():
+        _geom(head, name=f"marker_{name}", type=SPHERE, size=[markers.FACE_MARKER_RADIUS, 0, 0], pos=list(pos),
+              material=f"marker_{name}", **no)
     # active arm (markers) and resting arm (no markers); each segment's frame has z along the segment
     for arm_name, with_markers in (("active", True), ("rest", False)):
         upper = mocap(f"{arm_name}_upper")
