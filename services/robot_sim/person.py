@@ -216,8 +216,9 @@ class Person:
         self.hip = np.array([layout.seat_x + s.seat_dx, grid.y_center + s.seat_dy,
                              layout.table_z - HIP_BELOW_TABLE])
         self.palm_z_place = layout.table_z + markers.CUBE_SIZE / 2 + 0.0005 - CUBE_IN_HAND[2]
-        self.rest_palm = np.array([self.hip[0] - 0.30, self.hip[1] + self.sign * 0.16, self.palm_z_place + 0.01])
-        self.idle_palm = np.array([self.hip[0] - 0.28, self.hip[1] - self.sign * 0.16, self.palm_z_place])
+        # hands rest on the table >= 5 cm beyond the grid's far edge, so they never cover a cell
+        self.rest_palm = np.array([self.hip[0] - 0.19, self.hip[1] + self.sign * 0.16, self.palm_z_place + 0.01])
+        self.idle_palm = np.array([self.hip[0] - 0.17, self.hip[1] - self.sign * 0.16, self.palm_z_place])
         self.rest_gaze = np.array([self.hip[0] - 0.45, self.hip[1], layout.table_z])
         self.plan_: PlacementPlan | None = None
         self._noise_phase = np.random.default_rng([participant_seed, 7]).uniform(0, 2 * np.pi, 4)

@@ -216,3 +216,12 @@ def test_a_larger_grid_builds_and_the_person_reaches_its_corners():
             assert 0 <= u < cam.width and 0 <= v < cam.height, "the overhead camera sees the whole grid"
     finally:
         sim.close()
+
+
+def test_resting_hands_lie_beyond_the_grid_so_they_never_cover_a_placed_cube():
+    s = Settings()
+    far_edge = s.grid.x0 + s.grid.n * s.grid.cell
+    for seed in range(200):
+        person = Person(s.grid, layout_for(s), participant_seed=seed)
+        for palm in (person.rest_palm, person.idle_palm):
+            assert palm[0] - markers.MARKER_RADIUS > far_edge, (seed, palm)
