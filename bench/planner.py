@@ -97,7 +97,7 @@ def action_timings(seed: int, n: int = 30) -> dict:
     pred, defi, ret = [], [], []
     for k in range(n):
         m = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()), cache)
-        m.on_robot_state(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7), holding=True))
+        m.on_robot_state(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7)))  # no predictive action while holding
         cell = [int(rng.integers(settings.grid.n)), int(rng.integers(settings.grid.m))]
         p = np.zeros(settings.grid.shape, np.float32)
         p[tuple(cell)] = 0.8

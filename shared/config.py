@@ -178,6 +178,11 @@ class PlannerConfig(BaseModel):
     persist: int = Field(2, ge=1, description="heatmaps in a row a new predictive cell must win")
     retry_s: float = Field(0.1, gt=0, description="retry a blocked motion after this much sim time")
     status_period_s: float = Field(0.2, gt=0, description="service: re-publish the status this often (wall) while moving")
+    # reconciling with the measured state (services/planner/README.md)
+    reconcile_grace_s: float = Field(
+        0.3, gt=0, description="sim time after its start within which the sim must report our trajectory as running")
+    reconcile_deviation: float = Field(
+        0.45, gt=0, lt=0.5, description="rad: measured q this far from the planned q(t) means the sim is not on our plan")
     # collision model
     human_margin: float = Field(0.03, ge=0, description="safety margin around the person's arm and head, m")
     table_margin: float = Field(0.01, ge=0)

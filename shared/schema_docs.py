@@ -24,7 +24,7 @@ STREAMS: list[tuple[str, type[schemas.Message], str, str, str]] = [
     ("sim/human/skeleton", schemas.HumanSkeleton, "robot_sim (or any tool)", "perception, planner", "stream, 30 Hz"),
     ("sim/camera/<name>", schemas.CameraFrame, "robot_sim (`base`, `overhead`)", "perception", "stream"),
     ("sim/objects", schemas.ObjectTruth, "robot_sim", "control (metrics only)", "stream"),
-    ("trial/events", schemas.TrialEvent, "robot_sim, control", "control", "events"),
+    ("trial/events", schemas.TrialEvent, "robot_sim", "control, planner", "events"),
     ("perception/features", schemas.Features, "perception", "intent", "stream, input rate"),
     ("perception/object", schemas.ObjectDetection, "perception", "planner, control", "events"),
     ("intent/heatmap", schemas.Heatmap, "intent", "planner, control", "stream, one per feature frame"),

@@ -324,6 +324,7 @@ class ObjectTruth(Message):
 TrialEventName = Literal[
     "placement_start", "human_start", "release", "detected", "left_ready", "grasp", "returned_ready",
     "placement_done", "trial_start", "trial_done", "trial_failed", "robot_stopped", "trajectory_rejected",
+    "sim_reset",
 ]
 
 

@@ -229,7 +229,7 @@ class TrialRunner:
             if "min_distance_m" in ev.data:
                 d = float(ev.data["min_distance_m"])
                 plog.min_distance_m = d if plog.min_distance_m is None else min(plog.min_distance_m, d)
-            if ev.event == "robot_stopped":
+            if ev.event == "robot_stopped" and ev.data.get("cause") != "hold":  # a planned hold is no fault
                 return f"robot stopped: {ev.data.get('reason', 'unknown reason')}"
             return None
         if kind == "detection":

@@ -29,6 +29,15 @@ No stop-and-go storms - the hysteresis, all on sim time:
    below (or a heatmap of a new placement_id arrives), so the last reach cannot send the arm back.
 Definitive actions bypass 2 and 3: the detected position is the truth.
 
+Following the simulator (`_reconcile`, on every step): the running trajectory is only trusted while
+the robot state says the simulator executes it - its ``trajectory_id`` (after ``reconcile_grace_s``
+from the trajectory's start or delivery), its measured q within ``reconcile_deviation`` of the
+planned q(t), no stop. Otherwise, and when robot_sim reports a ``trajectory_rejected`` for the
+active id (`on_trial_event`), the action is dropped and what is left to do is planned again from
+the measured state (q, dq): a predictive goal on the next heatmap, the definitive action or the
+return on the next tick. A ``sim_reset`` event drops all action state (a fresh start from ready).
+A stop requested by someone else (an abort) halts the planner until the robot state is clear again.
+
 Reactive mode ignores heatmaps and plans the same motions (same speed limits) once the object is
 detected. `PolicyThreads` runs the two algorithms as two threads around one manager for the
 service: planning happens outside the manager's lock and a result is committed only if no newer
@@ -38,6 +47,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+from collections import deque
 import queue
 import threading
 import time
@@ -52,9 +62,11 @@ from services.planner.motion import InProcessOmpl, MotionPlanner, build_world, s
 from shared import arm
 from shared.config import Settings
 from shared.schemas import (HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, PlannerStatus, RobotState,
-                            Trajectory)
+                            Trajectory, TrialEvent)
 
 log = logging.getLogger("handover.planner.policy")
+
+MOVING_SPEED = 0.05  # rad/s: a measured joint speed below this is noise at rest (planned from rest)
 
 
 @dataclass
@@ -85,6 +97,7 @@ class Action:
     planner: str = ""
     stages: list[Stage] = field(default_factory=list)  # the stages in the trajectory, in order
     ends: list[float] = field(default_factory=list)  # their absolute end times
+    since: float = -np.inf  # sim time from which the simulator can be executing it (start, sent)
 
     @property
     def end_t(self) -> float:
@@ -106,6 +119,9 @@ class _Decision:
 
 class ActionManager:
     """The shared action manager; thread-safe. All times are sim times except the injected clock."""
+
+    #: the trial events `on_trial_event` acts on
+    EVENTS = ("trajectory_rejected", "sim_reset", "grasp")
 
     def __init__(self, settings: Settings, motion: MotionPlanner | None = None, goals: GoalCache | None = None,
                  clock: Callable[[], float] = time.perf_counter) -> None:
@@ -135,12 +151,144 @@ class ActionManager:
         self._bin_q: np.ndarray | None = None
         self._pending_goal: list[int] | None = None
         self._definitive_pending = False
+        self._return_pending = False  # a return whose trajectory was dropped (rejected, not executed)
+        self._sent: deque[str] = deque(maxlen=64)  # our recent trajectory ids (to recognise our rejections)
+        self._reset_t = -np.inf  # sim time of the last simulator reset; older robot states are stale
+        self._last_grasp_t = -np.inf  # sim time the arm last secured a cube (RobotState.holding rose)
+        self._dropped_t = -np.inf  # sim time an action was last dropped (not executed by the simulator)
+        self.halted = False  # the robot reports a stop by request (an abort): no motion until it clears
         self.counters: dict[str, int] = {}
 
     # ---- inputs that only update state ------------------------------------------------------
     def on_robot_state(self, msg: RobotState) -> None:
         with self.lock:
+            if msg.t <= self._reset_t:
+                self._count("stale_robot_states")  # measured before the last reset
+                return
+            if msg.holding and (self.robot is None or not self.robot.holding):
+                self._last_grasp_t = max(self._last_grasp_t, msg.t)
             self.robot = msg
+
+    def on_trial_event(self, ev: TrialEvent) -> list[Output]:
+        """The simulator's events the planner acts on: ``trajectory_rejected`` (one of ours: drop that
+        action and plan it again from the measured state) and ``sim_reset`` (drop all action state)."""
+        with self.lock:
+            if ev.event == "sim_reset":
+                self._count("sim_resets")
+                self._reset_t = ev.t
+                if self.robot is not None and self.robot.t <= ev.t:
+                    self.robot = None  # until the first state after the reset: READY_Q, at rest
+                had = self.active is not None or self.busy is not None or self.object_pos is not None
+                self._forget_all()
+                return [Output(self._status(ev.t, "idle", note="sim reset: action state dropped"
+                                            if had else "sim reset"), available_t=ev.t)]
+            if ev.event == "grasp":
+                self._last_grasp_t = max(self._last_grasp_t, ev.t)
+                return []
+            if ev.event != "trajectory_rejected":
+                return []
+            tid = (ev.data or {}).get("id")
+            if tid not in self._sent:
+                return []  # not ours
+            self._count("rejected")
+            reason = (ev.data or {}).get("reason", "")
+            if self.active is None or self.active.trajectory.id != tid:
+                return []  # an older one; the trajectory id check catches what it left behind
+            return self._drop(ev.t, f"{tid} rejected: {reason}")
+
+    def _forget_all(self) -> None:
+        """A fresh start: no action, no pending goal, no known object, nothing to return to the bin."""
+        self.gen += 1  # whatever is being planned now was planned for the old world
+        self.busy = None
+        self.active = None
+        self._pending_goal = None
+        self._definitive_pending = False
+        self._return_pending = False
+        self.object_pos = self.object_cell = None
+        self.handled_pos = self.handled_placement = None
+        self.armed = True
+        self._candidate = (None, 0)
+        self._last_predictive_t = -np.inf
+        self._retry_t = -np.inf
+        self._last_grasp_t = -np.inf
+        self._dropped_t = -np.inf
+
+    # ---- reconciling with the measured state ------------------------------------------------
+    def _divergence(self) -> str | None:
+        """Why the simulator is not executing the active trajectory (None while it is).
+
+        Checked on the newest robot state once it is measured after the action's ``since``: after
+        ``reconcile_grace_s`` the robot reports another trajectory id while ours should run, or the
+        watchdog stopped it; or its measured q is more than ``reconcile_deviation`` from our planned
+        q(t) (also after the end: a reset arm is no longer where we left it). A stop requested by
+        someone else is not a divergence but a halt (`_reconcile`)."""
+        act, r = self.active, self.robot
+        if act is None or r is None or r.t < act.since:
+            return None
+        tr = act.trajectory
+        settled = r.t >= act.since + self.cfg.reconcile_grace_s
+        if settled and r.stopped_reason is not None and not self._own_stop(r.stopped_reason):
+            return f"robot stopped: {r.stopped_reason}"
+        if tr.kind == "stop":  # the executor decelerates to rest wherever it reaches: no path to compare
+            return None
+        if settled and r.t < act.end_t - 1e-6 and r.trajectory_id != tr.id:
+            return f"the robot runs {r.trajectory_id} instead of {tr.id}"
+        q_plan, _ = sample(tr.times, tr.q, r.t)
+        dev = float(np.max(np.abs(np.asarray(r.q, float) - q_plan)))
+        if dev > self.cfg.reconcile_deviation:
+            return f"measured q is {dev:.3f} rad from {tr.id}"
+        return None
+
+    def _own_stop(self, reason: str) -> bool:
+        """robot_sim's executor names a ``kind="stop"`` trajectory it executes "stop trajectory <id>"."""
+        return reason.startswith("stop trajectory ") and reason[len("stop trajectory "):] in self._sent
+
+    def _stopped_by_request(self) -> str | None:
+        """The reason of a stop the robot reports that neither we nor the watchdog caused (an abort)."""
+        reason = self.robot.stopped_reason if self.robot is not None else None
+        if reason is None or reason.startswith("watchdog") or self._own_stop(reason):
+            return None
+        return reason
+
+    def _reconcile(self, t: float) -> list[Output]:
+        """Follow the measured state: halt while the robot is stopped by request, drop an action the
+        simulator does not execute."""
+        stop = self._stopped_by_request()
+        if stop is not None:
+            if self.halted:
+                return []
+            self._count("halts")
+            self._forget_all()
+            self.halted = True
+            log.warning("the robot was stopped (%s): no motion until it is cleared (sim reset)", stop)
+            return [Output(self._status(t, "idle", note=f"halted: robot stopped ({stop}); no motion until "
+                                                        f"it is cleared"), available_t=t)]
+        self.halted = False
+        reason = self._divergence()
+        return [] if reason is None else self._drop(t, reason)
+
+    def _drop(self, t: float, reason: str) -> list[Output]:
+        """The simulator does not execute the active action: forget it (and whatever is being planned
+        from it) and plan what is still to do from the measured state - a predictive goal on the next
+        heatmap, the definitive action or the return on the next tick."""
+        act = self.active
+        kinds = {self.busy, act.kind if act is not None else None}
+        self._count("reconciled")
+        self.gen += 1  # an in-flight plan started from the dropped action's state
+        self.busy = None
+        self.active = None
+        self._pending_goal = None
+        self._candidate = (None, 0)
+        self._dropped_t = t
+        holding = self.robot is not None and self.robot.holding
+        if "return" in kinds or ("definitive" in kinds and holding):
+            self._return_pending, self._definitive_pending = True, False
+        elif "definitive" in kinds:
+            self._definitive_pending = True
+        log.warning("dropping %s: %s; planning from the measured state", "the action" if act is None
+                    else act.trajectory.id, reason)
+        return [Output(self._status(t, "idle", note=f"reconcile: {reason}; replanning from the measured state"),
+                       available_t=t)]
 
     def on_skeleton(self, msg: HumanSkeleton) -> None:
         with self.lock:
@@ -165,65 +313,83 @@ class ActionManager:
             if msg.p.shape != (self.grid.n, self.grid.m):
                 self._count("heatmap_wrong_shape")
                 return []
-            if not self.armed:
-                if msg.p_hat <= self.cfg.gamma or (msg.placement_id is not None
-                                                   and msg.placement_id != self.handled_placement):
-                    self.armed = True
-                else:
-                    return []
-            if self.object_pos is not None or self.busy in ("definitive", "return"):
-                return []
-            if self.active is not None and self.active.kind != "predictive":
-                return []
-            if msg.p_hat <= self.cfg.gamma:
-                self._candidate = (None, 0)
-                return []
-            cell = [int(msg.cell[0]), int(msg.cell[1])]
-            running = self.active.goal_cell if self.active is not None else None
-            if self.busy == "predictive" and self._pending_goal is not None:
-                running = self._pending_goal
-            if running is not None and self._within_tolerance(running, cell):
-                self._candidate = (None, 0)
-                return []
-            # hysteresis: persistence and dwell (module docstring)
-            same = self._candidate[0] == cell
-            self._candidate = (cell, self._candidate[1] + 1 if same else 1)
-            if running is not None and (self._candidate[1] < self.cfg.persist
-                                        or msg.t - self._last_predictive_t < self.cfg.dwell_s):
-                return []
-            if not self.goals.ok["traverse"][cell[0], cell[1]]:
-                self._count("unreachable_cell")
-                return []
-            stages = [Stage("traversal", self.goals.goal("traverse", cell), 1.0)]
-            d = self._decide("predictive", cell, stages, msg.t, msg.p_hat,
-                             "preempt predictive" if running is not None else "predictive")
-            self._last_predictive_t = msg.t
-        return self._execute(d)
+            pre = self._reconcile(msg.t)
+            d = self._predictive_decision(msg)
+            if d is None:
+                return pre
+        return pre + self._execute(d)
+
+    def _predictive_decision(self, msg: Heatmap) -> _Decision | None:
+        """Algorithm 1's decision for one heatmap (None: nothing to do); the caller holds the lock."""
+        if self.halted:
+            return None
+        if not self.armed:
+            if msg.p_hat <= self.cfg.gamma or (msg.placement_id is not None
+                                               and msg.placement_id != self.handled_placement):
+                self.armed = True
+            else:
+                return None
+        # never while an object is handled: holding it, on the way to the bin or back to ready
+        if self.object_pos is not None or self.busy in ("definitive", "return") or self._definitive_pending \
+                or self._return_pending or (self.robot is not None and self.robot.holding):
+            return None
+        if self.active is not None and self.active.kind != "predictive":
+            return None
+        if msg.p_hat <= self.cfg.gamma:
+            self._candidate = (None, 0)
+            return None
+        if msg.t - self._dropped_t < self.cfg.retry_s:
+            return None  # bounds the rate of replans when the simulator keeps refusing them
+        cell = [int(msg.cell[0]), int(msg.cell[1])]
+        running = self.active.goal_cell if self.active is not None else None
+        if self.busy == "predictive" and self._pending_goal is not None:
+            running = self._pending_goal
+        if running is not None and self._within_tolerance(running, cell):
+            self._candidate = (None, 0)
+            return None
+        # hysteresis: persistence and dwell (module docstring)
+        same = self._candidate[0] == cell
+        self._candidate = (cell, self._candidate[1] + 1 if same else 1)
+        if running is not None and (self._candidate[1] < self.cfg.persist
+                                    or msg.t - self._last_predictive_t < self.cfg.dwell_s):
+            return None
+        if not self.goals.ok["traverse"][cell[0], cell[1]]:
+            self._count("unreachable_cell")
+            return None
+        stages = [Stage("traversal", self.goals.goal("traverse", cell), 1.0)]
+        d = self._decide("predictive", cell, stages, msg.t, msg.p_hat,
+                         "preempt predictive" if running is not None else "predictive")
+        self._last_predictive_t = msg.t
+        return d
 
     # ---- Algorithm 2: the definitive node ---------------------------------------------------
     def on_detection(self, msg: ObjectDetection) -> list[Output]:
         with self.lock:
+            pre = self._reconcile(msg.t)
             if not msg.detected:
                 if self.active is None or self.active.kind == "predictive":
                     self.object_pos = None
                 self.handled_pos = None
-                return []
+                return pre
             pos = np.asarray(msg.pos, float)
-            if self.object_pos is not None:
-                return []  # this object is already being handled
+            if self.object_pos is not None or self.halted:
+                return pre  # this object is already being handled, or the robot was stopped
+            if msg.t <= max(self._last_grasp_t, self._reset_t):
+                self._count("stale_detections")  # seen before the last grasp (or reset): not a new cube
+                return pre
             if self.handled_pos is not None and msg.event != "detected" \
                     and np.linalg.norm(pos[:2] - self.handled_pos[:2]) < 0.03:
-                return []  # the cube we already took (a stale update)
+                return pre  # the cube we already took (a stale update)
             cell = list(msg.cell) if msg.cell is not None else None
             if cell is None or not self.grid.contains(*cell):
                 self._count("detection_off_grid")
-                return []
+                return pre
             self.object_pos, self.object_cell = pos, cell
             self.armed = False
             self.handled_placement = self.skeleton.placement_id if self.skeleton is not None else None
             self._definitive_pending = True
             d = self._definitive_decision(msg.t)
-        return self._execute(d)
+        return pre + self._execute(d)
 
     def _definitive_decision(self, t: float) -> _Decision:
         pos, cell = self.object_pos, self.object_cell
@@ -247,52 +413,72 @@ class ActionManager:
     def tick(self, t: float) -> list[Output]:
         """Advance the action sequence at sim time t (return after pick, retries of blocked stages)."""
         with self.lock:
-            if self.busy is not None:
-                return []
-            act = self.active
-            retry = t - self._retry_t >= self.cfg.retry_s
-            if self._definitive_pending and (act is None or act.kind == "predictive"):
-                if not retry:
-                    return []
-                self._retry_t = t
-                d = self._definitive_decision(t)  # its first stage was blocked: try again
-            elif act is None:
-                return []
-            elif act.remaining:
-                if not retry:
-                    return []
-                self._retry_t = t
-                prefix = self._prefix(t + self.cfg.start_latency_s)
-                d = self._decide(act.kind, act.goal_cell, act.remaining, t, None, "retry blocked stage", prefix)
-            elif t < act.end_t:
-                # the person may have moved into the rest of the running motion: replan around them
-                if not retry or act.trajectory.kind == "stop" or self.skeleton is None:
-                    return []
-                self._retry_t = t
-                t_from = t + self.cfg.start_latency_s
-                if not self._person_blocks(act, t_from):
-                    return []
-                self._count("person_in_path")
-                unfinished = [st for st, e in zip(act.stages, act.ends) if e > t_from] + act.remaining
-                d = self._decide(act.kind, act.goal_cell, unfinished, t, None, "replan: person in the path")
-                d.safety = True
-            elif act.kind == "definitive":
-                if not retry:
-                    return []
-                self._retry_t = t
-                holding = self.robot.holding if self.robot is not None else True
-                stages = [Stage("ready", arm.READY_Q, 1.0)]
-                if holding:
-                    stages = [Stage("bin", self._bin_goal(), 0.0), Stage("drop", self._bin_goal(), 1.0,
-                                                                          dwell_s=self.cfg.drop_s)] + stages
-                d = self._decide("return", None, stages, t, None, "return" if holding else "return (not holding)")
-            elif act.kind == "return":
-                self.active = None
-                self.handled_pos, self.object_pos = self.object_pos, None
-                return [Output(self._status(t, "idle", note="at ready"), available_t=t)]
-            else:
-                return []
-        return self._execute(d)
+            outs = self._reconcile(t)
+            d = self._sequence(t, outs)
+            if d is None:
+                return outs
+        return outs + self._execute(d)
+
+    def _sequence(self, t: float, outs: list[Output]) -> _Decision | None:
+        """The next decision of the running sequence at sim time t, if one falls due (lock held);
+        a status that needs no planning is appended to ``outs``."""
+        if self.busy is not None or self.halted:
+            return None
+        act = self.active
+        retry = t - self._retry_t >= self.cfg.retry_s
+        if self._definitive_pending and (act is None or act.kind == "predictive"):
+            if not retry:
+                return None
+            self._retry_t = t
+            d = self._definitive_decision(t)  # its first stage was blocked (or it was dropped): again
+        elif self._return_pending and act is None:
+            if not retry:
+                return None
+            self._retry_t = t
+            d = self._return_decision(t)  # its trajectory was dropped: again, from the measured state
+        elif act is None:
+            return None
+        elif act.remaining:
+            if not retry:
+                return None
+            self._retry_t = t
+            # after a hold the executor decelerated to rest wherever that took the arm: start from there
+            prefix = None if act.trajectory.kind == "stop" else self._prefix(t + self.cfg.start_latency_s)
+            d = self._decide(act.kind, act.goal_cell, act.remaining, t, None, "retry blocked stage", prefix)
+        elif t < act.end_t:
+            # the person may have moved into the rest of the running motion: replan around them
+            if not retry or act.trajectory.kind == "stop" or self.skeleton is None:
+                return None
+            self._retry_t = t
+            t_from = t + self.cfg.start_latency_s
+            if not self._person_blocks(act, t_from):
+                return None
+            self._count("person_in_path")
+            unfinished = [st for st, e in zip(act.stages, act.ends) if e > t_from] + act.remaining
+            d = self._decide(act.kind, act.goal_cell, unfinished, t, None, "replan: person in the path")
+            d.safety = True
+        elif act.kind == "definitive":
+            if not retry:
+                return None
+            self._retry_t = t
+            d = self._return_decision(t)
+        elif act.kind == "return":
+            self.active = None
+            self.handled_pos, self.object_pos = self.object_pos, None
+            outs.append(Output(self._status(t, "idle", note="at ready"), available_t=t))
+            return None
+        else:
+            return None
+        return d
+
+    def _return_decision(self, t: float) -> _Decision:
+        """To the bin (when the cube is in the gripper), drop it, back to ready."""
+        holding = self.robot.holding if self.robot is not None else True
+        stages = [Stage("ready", arm.READY_Q, 1.0)]
+        if holding:
+            stages = [Stage("bin", self._bin_goal(), 0.0), Stage("drop", self._bin_goal(), 1.0,
+                                                                  dwell_s=self.cfg.drop_s)] + stages
+        return self._decide("return", None, stages, t, None, "return" if holding else "return (not holding)")
 
     # ---- decisions and planning -----------------------------------------------------------------
     def _decide(self, kind, goal_cell, stages, t_in, p_hat, note, prefix=None) -> _Decision:
@@ -368,6 +554,8 @@ class ActionManager:
             charge = max(self.cfg.start_latency_s, wall) if self.cfg.latency_charge == "wall" \
                 else self.cfg.start_latency_s
             available = d.t_in + charge
+            # the simulator cannot run it before its start, before it is delivered, nor before now
+            since = max(t_start, available, self.robot.t if self.robot is not None else -np.inf)
             planner = "+".join(sorted(planners))
             if planned == 0 and d.safety:
                 # the person is in the way and no way around exists now: hold, retry from there
@@ -376,7 +564,8 @@ class ActionManager:
                 traj = Trajectory(t=d.t_in, id=f"stop-{next(self._ids)}", kind="stop", goal_cell=d.goal_cell,
                                   times=np.array([t_start, t_start + 0.5]), q=np.stack([q_start, q_start]),
                                   gripper=np.array([g, g]), stage="hold")
-                self.active = Action(d.kind, d.goal_cell, traj, d.stages, "", [], [])
+                self.active = Action(d.kind, d.goal_cell, traj, d.stages, "", [], [], since)
+                self._sent.append(traj.id)
                 self._retry_t = d.t_in
                 return [Output(self._status(d.t_in, d.kind, d.goal_cell, None, traj.id, "",
                                             f"hold: person in the path; {blocked_note}"), traj, available, wall)]
@@ -386,9 +575,11 @@ class ActionManager:
                     # the running motion goes on as it is; it becomes this action's first part
                     act = self.active
                     self.active = Action(d.kind, d.goal_cell, act.trajectory, d.stages, act.planner,
-                                         act.stages, act.ends)
+                                         act.stages, act.ends, act.since)
                     if d.kind == "definitive":
                         self._definitive_pending = False
+                    if d.kind == "return":
+                        self._return_pending = False
                 if d.kind == "predictive":
                     return [Output(self._status(d.t_in, "idle" if self.active is None else self.active.kind,
                                                 d.goal_cell, d.p_hat, note=f"blocked {blocked_note}"),
@@ -401,14 +592,18 @@ class ActionManager:
             stages = (list(d.prefix[3]) if d.prefix is not None else []) + d.stages[:planned]
             ends = (list(d.prefix[4]) if d.prefix is not None else []) + list(t_start + np.cumsum([st[-1] for st in seg_t]))
             if self.cfg.latency_charge == "wall" and wall > self.cfg.start_latency_s and d.prefix is None \
-                    and (self.active is None or self.active.end_t <= t_start):
+                    and (self.active is None or self.active.end_t <= t_start) and not np.any(v_start):
                 shift = wall - self.cfg.start_latency_s  # at rest: start when the plan exists
                 times, ends = times + shift, [e + shift for e in ends]
+                since += shift
             traj = Trajectory(t=d.t_in, id=f"{d.kind}-{next(self._ids)}", kind=d.kind, goal_cell=d.goal_cell,
                               times=times, q=qs, gripper=gs, stage=self._stage_name(d, planned))
-            self.active = Action(d.kind, d.goal_cell, traj, d.stages[planned:], planner, stages, ends)
+            self.active = Action(d.kind, d.goal_cell, traj, d.stages[planned:], planner, stages, ends, since)
+            self._sent.append(traj.id)
             if d.kind == "definitive":
                 self._definitive_pending = False
+            if d.kind == "return":
+                self._return_pending = False
             if d.kind == "predictive":
                 self._candidate = (None, 0)
             self._count(f"sent_{d.kind}")
@@ -450,7 +645,8 @@ class ActionManager:
                 np.concatenate([[g], tr.gripper[keep]]), stages, ends)
 
     def _state_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Where the arm will be at sim time t: on the running trajectory, else the measured state."""
+        """Where the arm will be at sim time t: on the running trajectory (which `_reconcile` checks
+        the simulator executes), else from the measured state (q, dq)."""
         act = self.active
         if act is not None:
             tr = act.trajectory
@@ -458,9 +654,16 @@ class ActionManager:
             r = self.robot
             if r is None or r.stopped_reason is None:
                 return q, v
-        if self.robot is not None:
-            return np.asarray(self.robot.q, float).copy(), np.zeros(7)
-        return arm.READY_Q.copy(), np.zeros(7)
+        r = self.robot
+        if r is None:
+            return arm.READY_Q.copy(), np.zeros(7)
+        q, dq = np.asarray(r.q, float).copy(), np.asarray(r.dq, float)
+        if np.abs(dq).max() < MOVING_SPEED:
+            return q, np.zeros(7)
+        # moving (e.g. still on a trajectory the simulator kept after rejecting ours): extrapolate
+        v = np.clip(dq, -self.cfg.velocity_scale * arm.MAX_VELOCITY, self.cfg.velocity_scale * arm.MAX_VELOCITY)
+        q = np.clip(q + v * float(np.clip(t - r.t, 0.0, 0.2)), arm.LOWER, arm.UPPER)
+        return q, v
 
     def _gripper_now(self, t: float) -> float:
         """The commanded opening at sim time t (a waypoint's command applies from its time on)."""
@@ -525,6 +728,7 @@ class ActionManager:
     def snapshot(self) -> dict:
         with self.lock:
             return {"mode": self.mode, "action": None if self.active is None else self.active.kind,
+                    "halted": self.halted,
                     "goal_cell": None if self.active is None else self.active.goal_cell,
                     "policy_counters": dict(self.counters)}
 
@@ -546,7 +750,7 @@ class PolicyThreads:
         self.tick_s = tick_s
         self._heatmap: Heatmap | None = None
         self._heatmap_cv = threading.Condition()
-        self._detections: queue.Queue[ObjectDetection | ModeRequest] = queue.Queue(maxsize=100)
+        self._detections: queue.Queue[ObjectDetection | ModeRequest | TrialEvent] = queue.Queue(maxsize=100)
         self._stop = threading.Event()
         self.skipped_heatmaps = 0
         self._threads = [threading.Thread(target=self._predictive_loop, name="planner-predictive", daemon=True),
@@ -573,6 +777,14 @@ class PolicyThreads:
     def put_mode(self, msg: ModeRequest) -> None:
         """A mode switch, applied in order with the detections on the definitive thread."""
         self._detections.put(msg)
+
+    def put_event(self, msg: TrialEvent) -> None:
+        """A trial event the manager acts on (`ActionManager.EVENTS`), in order with the detections."""
+        if msg.event in ActionManager.EVENTS:
+            try:
+                self._detections.put(msg, timeout=1.0)  # not to be lost: a reset must reach the manager
+            except queue.Full:
+                self.manager._count("events_dropped")
 
     def put_detection(self, msg: ObjectDetection) -> None:
         try:
@@ -609,6 +821,8 @@ class PolicyThreads:
             try:
                 if isinstance(msg, ModeRequest):
                     self._emit(self.manager.set_mode(msg.mode, msg.t))
+                elif isinstance(msg, TrialEvent):
+                    self._emit(self.manager.on_trial_event(msg))
                 elif msg is not None:
                     self._emit(self.manager.on_detection(msg))
                 robot = self.manager.robot

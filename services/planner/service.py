@@ -1,7 +1,8 @@
 """The planner service: a thin Zenoh wrapper around the policy threads (services/planner/policy.py).
 
-Reads heatmaps, object detections, robot state and the person's skeleton; publishes trajectories
-and planner status; answers mode requests. All logic lives in the Zenoh-free cores.
+Reads heatmaps, object detections, robot state, the person's skeleton and the trial events the
+manager acts on (rejections of our trajectories, simulator resets); publishes trajectories and
+planner status; answers mode requests. All logic lives in the Zenoh-free cores.
 """
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from typing import Any
 from services.planner.motion import MotionPlanner, make_ompl
 from services.planner.policy import ActionManager, Output, PolicyThreads
 from shared.bus import Bus
-from shared.schemas import HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, Reply, RobotState
+from shared.schemas import HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, Reply, RobotState, TrialEvent
 from shared.service import Service
 
 
@@ -31,6 +32,8 @@ class PlannerService(Service):
         bus.subscribe(self.keys.skeleton, HumanSkeleton, self.manager.on_skeleton)
         bus.subscribe(self.keys.heatmap, Heatmap, self._on_heatmap)
         bus.subscribe(self.keys.object_detection, ObjectDetection, self.threads.put_detection)
+        # trajectory_rejected / sim_reset: the simulator is not executing our plan (any more)
+        bus.subscribe(self.keys.trial_events, TrialEvent, self.threads.put_event)
         bus.queryable(self.keys.planner_mode, ModeRequest, self._on_mode)
         self.threads.start()
         self.ready = True

@@ -185,6 +185,7 @@ class Executor:
         self.stage: str = ""
         self.goal_cell: list[int] | None = None
         self.stopped_reason: str | None = None
+        self.stopped_cause: str | None = None
         self.stopped_at = 0.0
         self.last_keepalive = t
         self.accepted = 0
@@ -196,7 +197,7 @@ class Executor:
         """Run ``traj`` from now on (preempting), or raise `TrajectoryRejected`."""
         self.last_keepalive = t
         if traj.kind == "stop":
-            self.stop(t, f"stop trajectory {traj.id}")
+            self.stop(t, f"stop trajectory {traj.id}", cause="hold")
             return
         q_now, v_now = self.reference(t)
         try:
@@ -215,10 +216,14 @@ class Executor:
         self._grip_vals = np.asarray(traj.gripper, float)
         self.trajectory_id, self.kind, self.stage, self.goal_cell = traj.id, traj.kind, traj.stage, traj.goal_cell
         self.stopped_reason = None
+        self.stopped_cause = None
         self.accepted += 1
 
-    def stop(self, t: float, reason: str) -> None:
-        """Decelerate to rest now and hold there (the gripper keeps its state)."""
+    def stop(self, t: float, reason: str, cause: str = "request") -> None:
+        """Decelerate to rest now and hold there (the gripper keeps its state).
+
+        ``cause``: "request" (a stop request), "watchdog" (the planner went silent) or "hold" (the
+        planner's own ``kind="stop"`` trajectory: planned, not a fault)."""
         q, v = self.reference(t)
         self._decel = _Decel(t, q, v)
         self.stopped_at = float(t)
@@ -226,6 +231,7 @@ class Executor:
         self._blend = None
         self._grip_times = np.zeros(0)
         self.stopped_reason = reason
+        self.stopped_cause = cause
         self.trajectory_id = None
 
     def keepalive(self, t: float) -> None:
@@ -280,8 +286,8 @@ class Executor:
                 k = int(late[0])
                 q1, v1, g1 = self._tick_plain(ts[:k])
                 t_fire = float(ts[k])
-                self.stop(t_fire, f"watchdog: no planner message for {t_fire - self.last_keepalive:.2f} s "
-                                  f"mid-motion")
+                self.stop(t_fire, f"watchdog: no planner message for {t_fire - self.last_keepalive:.2f} s mid-motion",
+                          cause="watchdog")
                 q2, v2, g2 = self._tick_plain(ts[k:])
                 return np.vstack([q1, q2]), np.vstack([v1, v2]), np.concatenate([g1, g2])
         return self._tick_plain(ts)

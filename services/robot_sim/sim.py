@@ -11,7 +11,7 @@ Events (TrialEvent.event): ``placement_start`` (request accepted), ``human_start
 starts moving), ``release`` (the cube leaves the hand), ``placement_done`` (the hand is back at
 rest), ``left_ready`` (the arm leaves its ready pose), ``grasp`` (a cube is held between both pads
 and lifted 1 cm off the table), ``returned_ready`` (back at the ready pose, at rest),
-``robot_stopped`` (watchdog or stop request).
+``robot_stopped`` (watchdog or stop request), ``sim_reset`` (`reset`: arm at ready, table clear).
 """
 from __future__ import annotations
 
@@ -115,6 +115,7 @@ class Simulator:
         self.plan = None
         self.placement_id = None
         self._events: list[TrialEvent] = []
+        self._emit("sim_reset", t_keep, data={"seed": seed})  # the planner drops its action state on it
         self._human_started = self._released = self._done = False
         self._at_ready = True
         self._grasped: int | None = None
@@ -231,7 +232,7 @@ class Simulator:
         arm_act, finger_act = ids.arm_act, ids.finger_act
         if ex.stopped_reason and ex.stopped_reason != self._stopped_reported:
             self._stopped_reported = ex.stopped_reason
-            self._emit("robot_stopped", ex.stopped_at, data={"reason": ex.stopped_reason})
+            self._emit("robot_stopped", ex.stopped_at, data={"reason": ex.stopped_reason, "cause": ex.stopped_cause})
         elif not ex.stopped_reason:
             self._stopped_reported = None
         nxt = self._next

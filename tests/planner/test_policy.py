@@ -15,10 +15,10 @@ from shared.schemas import Heatmap, ObjectDetection, RobotState
 from tests.planner.conftest import reaching_person
 
 
-def heatmap(t, cell, p_hat, shape=(5, 10)):
+def heatmap(t, cell, p_hat, shape=(5, 10), placement_id=None):
     p = np.zeros(shape, np.float32)
     p[tuple(cell)] = p_hat
-    return Heatmap(t=t, p=p, p_bar=p, p_hat=p_hat, cell=list(cell))
+    return Heatmap(t=t, p=p, p_bar=p, p_hat=p_hat, cell=list(cell), placement_id=placement_id)
 
 
 def detection(settings, t, cell, event="detected"):
@@ -287,3 +287,67 @@ def test_the_policy_works_on_a_10_by_20_grid():
     np.testing.assert_allclose(p[:2], settings.grid.cell_center(7, 15), atol=1e-4)
     (defi,) = trajectories(m.on_detection(detection(settings, 1.5, (8, 16))))
     assert defi.kind == "definitive" and defi.stage.startswith("pregrasp")  # within tolerance: continued
+
+
+def _pick_and_return(m, s, cell, t):
+    """Run one scripted pick of the cube detected in ``cell`` at t to its end; returns (definitive,
+    return, the grasp time)."""
+    (defi,) = trajectories(m.on_detection(detection(s, t, cell)))
+    t_grasp = defi.times[-1]
+    m.on_robot_state(RobotState(t=t_grasp, q=defi.q[-1], dq=np.zeros(7), gripper=0.0, holding=True,
+                                trajectory_id=None))
+    (ret,) = trajectories(m.tick(t_grasp + 0.01))
+    return defi, ret, t_grasp
+
+
+def test_confident_heatmaps_start_no_predictive_action_while_the_cube_is_handled(goals):
+    m, s = make_manager(goals)
+    m.on_skeleton(reaching_person(palm=(1.0, -0.2, 0.3), elbow=(1.1, -0.25, 0.3), shoulder=(1.2, -0.3, 0.45)))
+    (defi,) = trajectories(m.on_detection(detection(s, 1.0, (2, 4))))
+    stale = []  # the intent service's stale hidden state: confident, of a new placement (re-arms), anywhere
+    for k in range(10):
+        t = 1.0 + 0.1 * k
+        stale += trajectories(m.on_heatmap(heatmap(t, (2, 4) if k % 2 else (4, 9), 0.95, placement_id=7)))
+    assert stale == []  # picking
+    t_grasp = defi.times[-1]
+    m.on_robot_state(RobotState(t=t_grasp, q=defi.q[-1], dq=np.zeros(7), gripper=0.0, holding=True))
+    for k in range(5):
+        stale += trajectories(m.on_heatmap(heatmap(t_grasp + 0.002 * k, (2, 4), 0.0 if k == 0 else 0.95)))
+    assert stale == []  # holding the cube (the low one re-armed), the return not yet started
+    (ret,) = trajectories(m.tick(t_grasp + 0.01))
+    assert ret.kind == "return"
+    for t in np.arange(ret.times[0], ret.times[-1] - 0.05, 0.2):
+        stale += trajectories(m.on_heatmap(heatmap(t, (2, 4), 0.95, placement_id=8)))
+        stale += trajectories(m.tick(t))
+    assert [tr.kind for tr in stale if tr.kind == "predictive"] == []  # on the way to the bin and to ready
+    m.on_robot_state(RobotState(t=ret.times[-1], q=arm.READY_Q, dq=np.zeros(7), gripper=1.0, holding=False))
+    (idle,) = m.tick(ret.times[-1] + 0.01)
+    assert idle.status.note == "at ready"
+    # back at ready with the cube gone: a predictive action to the cell it just emptied is fine
+    (pred,) = trajectories(m.on_heatmap(heatmap(ret.times[-1] + 0.1, (2, 4), 0.95, placement_id=9)))
+    assert pred.kind == "predictive" and pred.goal_cell == [2, 4]
+
+
+def test_a_definitive_action_only_targets_a_cube_detected_after_the_last_grasp(goals):
+    m, s = make_manager(goals)
+    defi, ret, t_grasp = _pick_and_return(m, s, (2, 4), 1.0)
+    m.on_robot_state(RobotState(t=ret.times[-1], q=arm.READY_Q, dq=np.zeros(7), holding=False))
+    assert m.tick(ret.times[-1] + 0.01)[0].status.note == "at ready"
+    # a detection stamped before the grasp, delivered late (another cube's position): not a new cube
+    assert trajectories(m.on_detection(detection(s, t_grasp - 0.3, (3, 7)))) == []
+    assert m.counters["stale_detections"] == 1 and m.object_pos is None
+    # the cube it took, seen again: nothing either
+    assert m.on_detection(detection(s, ret.times[-1] + 0.2, (2, 4), event="update")) == []
+    # a cube detected after the grasp is picked up
+    (new,) = trajectories(m.on_detection(detection(s, ret.times[-1] + 0.5, (3, 7))))
+    assert new.kind == "definitive" and new.goal_cell == [3, 7]
+
+
+def test_the_simulators_grasp_event_also_marks_the_last_grasp(goals):
+    from shared.schemas import TrialEvent
+
+    m, s = make_manager(goals)
+    m.on_trial_event(TrialEvent(t=5.0, event="grasp", source="robot_sim"))
+    assert trajectories(m.on_detection(detection(s, 4.9, (1, 1)))) == []
+    (defi,) = trajectories(m.on_detection(detection(s, 5.1, (1, 1))))
+    assert defi.goal_cell == [1, 1]

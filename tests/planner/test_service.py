@@ -1,4 +1,5 @@
-"""The planner service over real Zenoh (loopback router): trajectories, status, mode requests, bad input."""
+"""The planner service over real Zenoh (loopback router): trajectories, status, mode requests, bad input,
+the simulator's rejections and resets."""
 from __future__ import annotations
 
 import queue
@@ -12,7 +13,7 @@ import pytest
 from shared import arm
 from shared.bus import Bus
 from shared.schemas import (Heatmap, ModeRequest, ObjectDetection, PlannerStatus, Reply, RobotState, StatusRequest,
-                            Trajectory)
+                            Trajectory, TrialEvent)
 from tests.conftest import ROOT, service_env, stop_process
 
 
@@ -88,6 +89,40 @@ def test_the_service_plans_from_bus_messages_and_answers_mode_requests(settings,
             alive = _next(statuses, lambda m: m.note == "running" and m.trajectory_id == defi.id, timeout=3.0)
             assert alive is not None and alive.t == 2.2
         assert proc.poll() is None  # still running after the bad input
+    finally:
+        stop_process(proc)
+    assert proc.returncode == 0
+
+
+@pytest.mark.slow
+def test_the_service_drops_a_rejected_trajectory_and_all_action_state_on_a_sim_reset(settings, router_endpoint):
+    proc = subprocess.Popen([sys.executable, "-m", "services.planner"], cwd=ROOT,
+                            env=service_env(router_endpoint), stderr=subprocess.PIPE, text=True)
+    try:
+        with Bus(settings, "test") as bus:
+            trajs = bus.subscribe_queue(bus.keys.trajectory, Trajectory)
+            statuses = bus.subscribe_queue(bus.keys.planner_status, PlannerStatus)
+            _wait_for_service(bus)
+            time.sleep(0.3)
+            bus.publish(bus.keys.robot_state, RobotState(t=0.9, q=arm.READY_Q, dq=np.zeros(7)))
+            bus.publish(bus.keys.heatmap, _heatmap(1.0, (2, 3), 0.6))
+            tr = _next(trajs, lambda m: True)
+            assert tr is not None and tr.kind == "predictive"
+            # robot_sim refuses it: the planner learns it from trial/events
+            bus.publish(bus.keys.trial_events, TrialEvent(t=1.05, event="trajectory_rejected", source="robot_sim",
+                                                          data={"id": tr.id, "reason": "starts 1.2 rad away"}))
+            st = _next(statuses, lambda m: m.note.startswith("reconcile"))
+            assert st is not None and tr.id in st.note
+            bus.publish(bus.keys.heatmap, _heatmap(1.3, (2, 3), 0.6))
+            again = _next(trajs, lambda m: True)
+            assert again is not None and again.kind == "predictive" and again.id != tr.id
+            np.testing.assert_allclose(again.q[0], arm.READY_Q)  # from the measured state
+            bus.publish(bus.keys.trial_events, TrialEvent(t=1.5, event="sim_reset", source="robot_sim"))
+            st = _next(statuses, lambda m: m.note.startswith("sim reset"))
+            assert st is not None and st.action == "idle"
+            reply = bus.request(bus.keys.status("planner"), StatusRequest(t=0.0), timeout=5.0)
+            assert reply.ok and reply.data["action"] is None
+            assert reply.data["policy_counters"]["rejected"] == 1 and reply.data["policy_counters"]["sim_resets"] == 1
     finally:
         stop_process(proc)
     assert proc.returncode == 0

@@ -104,7 +104,7 @@ def test_watchdog_decelerates_the_arm_to_rest_when_the_planner_goes_silent(sim):
     outs = [sim.step(0.01) for _ in range(int((sim.settings.sim.watchdog_s + 1.5) / 0.01))]  # silent planner
     events = [e for o in outs for e in o.events]
     stops = [e for e in events if e.event == "robot_stopped"]
-    assert len(stops) == 1 and "watchdog" in stops[0].data["reason"]
+    assert len(stops) == 1 and "watchdog" in stops[0].data["reason"] and stops[0].data["cause"] == "watchdog"
     assert stops[0].t == pytest.approx(sim.settings.sim.watchdog_s, abs=0.02)
     state = sim.robot_state()
     assert np.abs(state.dq).max() < 0.01, "at rest"
@@ -145,3 +145,16 @@ def test_lockstep_runs_are_deterministic_given_the_same_inputs():
     assert runs[0][0] == runs[1][0]
     np.testing.assert_array_equal(runs[0][1], runs[1][1])
     np.testing.assert_array_equal(runs[0][2], runs[1][2])
+
+
+def test_a_planned_hold_is_reported_as_a_hold_not_a_fault(sim):
+    traj = joint_move(arm.READY_Q, TARGET_A, sim.t, speed=0.2, traj_id="long")
+    sim.submit_trajectory(traj)
+    sim.planner_alive()
+    sim.step(0.3)
+    hold = Trajectory(t=sim.t, id="hold-1", kind="stop", times=np.array([sim.t]), q=sim.robot_state().q[None],
+                      gripper=np.ones(1))
+    sim.submit_trajectory(hold)
+    events = [e for _ in range(50) for e in sim.step(0.01).events]
+    stops = [e for e in events if e.event == "robot_stopped"]
+    assert len(stops) == 1 and stops[0].data["cause"] == "hold"
