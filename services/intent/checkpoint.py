@@ -85,4 +85,4 @@ def find_checkpoint(path: Path | None, n: int, m: int) -> Path:
                 return c
     raise FileNotFoundError(
         f"no shipped intent checkpoint for a {n}x{m} grid; train one with `python -m services.intent.train "
-        f"--set grid.n={n} --set grid.m={m} --out FILE` and set intent.checkpoint=FILE")
+        f"--set grid.n={n} --set grid.m={m} [--set grid.cell=...] --out FILE` and set intent.checkpoint=FILE")

@@ -112,13 +112,19 @@ class PlacementSet:
     def split_by_participant(self, seed: int = 0, val: float = 0.15, test: float = 0.2
                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Trajectory indices (train, val, test); every participant lands in exactly one part."""
-        people = np.unique(self.participant)
-        rng = np.random.default_rng(seed)
-        people = people[rng.permutation(len(people))]
-        n_test = max(1, int(round(test * len(people)))) if len(people) >= 3 else 0
-        n_val = max(1, int(round(val * len(people)))) if len(people) >= 3 else 0
-        parts = (people[n_test + n_val:], people[n_test:n_test + n_val], people[:n_test])
+        parts = split_participants(self.participant, seed, val, test)
         return tuple(np.flatnonzero(np.isin(self.participant, part)) for part in parts)  # type: ignore[return-value]
+
+
+def split_participants(participants: np.ndarray | list[int], seed: int = 0, val: float = 0.15,
+                       test: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Participant ids of (train, val, test): a seeded shuffle of the distinct ids, cut by fraction."""
+    people = np.unique(np.asarray(participants))
+    rng = np.random.default_rng(seed)
+    people = people[rng.permutation(len(people))]
+    n_test = max(1, int(round(test * len(people)))) if len(people) >= 3 else 0
+    n_val = max(1, int(round(val * len(people)))) if len(people) >= 3 else 0
+    return people[n_test + n_val:], people[n_test:n_test + n_val], people[:n_test]
 
 
 @dataclass

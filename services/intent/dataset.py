@@ -7,7 +7,7 @@ head-pose noise, dropouts, lost frames, swaps and latency, then the feature extr
 frames the intent service would receive. Nothing here re-implements the person or the
 features.
 
-One recorded trajectory runs from the placement request (the first frame carrying the new
+One recorded trajectory runs from the placement request (the first feature frame carrying the new
 ``placement_id``, where the intent service resets its state) to ``tail_s`` after the release; the
 perception path is warmed up for ``warmup_s`` before it so velocities are valid from the first frame,
 as they are in the running system. Stored per trajectory (services/intent/data.py): the frames, the
@@ -24,6 +24,7 @@ Command: ``python -m services.intent.dataset --name large --out var/intent/large
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
 import time
 from dataclasses import dataclass
@@ -37,7 +38,21 @@ from services.intent.data import PlacementSet
 from shared.config import Settings
 from shared.schemas import HumanSkeleton
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
+#: the code a recorded trajectory depends on; a cached dataset recorded with other code is re-recorded
+SOURCES = ("services/robot_sim/person.py", "services/robot_sim/world.py", "services/perception/sensing.py",
+           "services/perception/features.py", "services/perception/pipeline.py", "services/intent/dataset.py")
+
+
+def source_fingerprint() -> str:
+    """sha256 (first 16 hex digits) of the person, perception and generator sources."""
+    root = Path(__file__).resolve().parents[2]
+    h = hashlib.sha256()
+    for rel in SOURCES:
+        path = root / rel
+        h.update(rel.encode())
+        h.update(path.read_bytes() if path.is_file() else b"missing")
+    return h.hexdigest()[:16]
 
 
 @dataclass(frozen=True)
@@ -80,12 +95,13 @@ def record_placement(settings: Settings, participant_seed: int, placement_seed: 
     k_end = int(np.floor((plan.t_release + tail_s) / dt))
     for k in range(k0, k_end + 1):
         t = k * dt
-        recording = t >= t_request - 1e-9
-        sk = _skeleton(person.pose(t), t, person.style.side, placement_id if recording else placement_id - 1)
+        sk = _skeleton(person.pose(t), t, person.style.side, placement_id if t >= t_request - 1e-9 else placement_id - 1)
         feat = perception.on_skeleton(sk)
         if feat is None:
             continue  # a lost frame: perception publishes nothing for it
-        if recording:
+        # the features carry the placement id of the measurement they describe (perception's latency
+        # delays the change by a frame): the trajectory starts where the intent service resets
+        if feat.placement_id == placement_id:
             f.append(feat.f)
             valid.append(feat.valid)
             ts.append(feat.t)
@@ -101,8 +117,16 @@ def record_placement(settings: Settings, participant_seed: int, placement_seed: 
                         "placement_seed": placement_seed}}
 
 
-def generate(spec: DatasetSpec, settings: Settings | None = None, progress: bool = True) -> PlacementSet:
-    """Record a whole dataset; the same spec and settings give the same file content."""
+def participant_ids(spec: DatasetSpec) -> list[int]:
+    return [spec.seed * 1000 + k for k in range(spec.participants)]
+
+
+def generate(spec: DatasetSpec, settings: Settings | None = None, progress: bool = True,
+             only_participants: set[int] | None = None) -> PlacementSet:
+    """Record a whole dataset; the same spec and settings give the same file content.
+
+    ``only_participants`` records just those participants' trajectories, identical to theirs in the
+    whole dataset (e.g. only the test participants)."""
     settings = settings or Settings()
     g = settings.grid
     rng = np.random.default_rng([spec.seed, 0x1D5])
@@ -118,16 +142,18 @@ def generate(spec: DatasetSpec, settings: Settings | None = None, progress: bool
         participant = spec.seed * 1000 + k
         for j in range(count):
             cell = (int(rng.integers(g.n)), int(rng.integers(g.m)))
-            tr = record_placement(settings, participant, placement_seed=j, cell=cell,
-                                  sensing_seed=int(rng.integers(2**31)), t_request=float(rng.uniform(5.0, 60.0)),
-                                  perception=perception)
-            trajs.append(tr)
+            sensing_seed, t_request = int(rng.integers(2**31)), float(rng.uniform(5.0, 60.0))
             bar.update(1)
+            if only_participants is not None and participant not in only_participants:
+                continue
+            trajs.append(record_placement(settings, participant, placement_seed=j, cell=cell,
+                                          sensing_seed=sensing_seed, t_request=t_request, perception=perception))
     bar.close()
     from services.perception.features import FEATURE_NAMES, LAYOUT_VERSION
 
     meta = {
         "generator": "services.intent.dataset", "version": GENERATOR_VERSION, "seed": spec.seed,
+        "sources": source_fingerprint(),
         "participants": spec.participants, "layout": LAYOUT_VERSION, "feature_names": list(FEATURE_NAMES),
         "skeleton_hz": settings.rates.skeleton_hz, "sensing": settings.perception.sensing.model_dump(),
         "plans": [tr["summary"] for tr in trajs],
@@ -146,7 +172,8 @@ def load_or_generate(name: str, settings: Settings | None = None, cache_dir: Pat
     path = Path(cache_dir) / f"{name}_{g.n}x{g.m}.npz"
     if path.is_file():
         ds = PlacementSet.load(path)
-        if ds.meta.get("version") == GENERATOR_VERSION and ds.shape == (g.n, g.m):
+        if (ds.meta.get("version") == GENERATOR_VERSION and ds.shape == (g.n, g.m)
+                and ds.meta.get("sources") == source_fingerprint() and ds.grid.get("cell") == g.cell):
             return ds
     ds = generate(DATASETS[name], settings, progress)
     ds.save(path)

@@ -121,11 +121,22 @@ def markdown_tables(rows: list[tuple[str, dict[str, Any]]]) -> str:
     return "\n".join(parts)
 
 
+def _repo_path(path: Path) -> str:
+    root = Path(__file__).resolve().parents[2]
+    try:
+        return str(Path(path).resolve().relative_to(root))
+    except ValueError:
+        return str(path)
+
+
 def _load_data(args: argparse.Namespace, ckpt: Checkpoint) -> PlacementSet:
     if args.data:
         return PlacementSet.load(args.data)
     from services.intent.dataset import load_or_generate
-    return load_or_generate(ckpt.dataset.get("name", "large"), cache_dir=Path(args.cache))
+    from shared.config import Settings
+
+    return load_or_generate(ckpt.dataset.get("name", "large"), Settings(grid=ckpt.grid), cache_dir=Path(args.cache),
+                            progress=not args.no_progress)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -153,13 +164,15 @@ def main(argv: list[str] | None = None) -> int:
     test = ds.subset(parts[args.split])
     h, eps = int(ckpt.train.get("history", 10)), float(ckpt.train.get("decay", 0.1))
     res = evaluate_model(ckpt.build(), ckpt.normalizer, test, h, eps)
-    rows = [(f"GRU, all features ({ckpt.arch}, shipped)", res["p"]), ("same, weighted p_bar", res["p_bar"])]
-    results: dict[str, Any] = {"checkpoint": str(args.checkpoint or DEFAULT_CHECKPOINT), "split": args.split,
-                               "main": res}
+    rows = [(f"{ckpt.arch.upper()}, all features (this checkpoint)", res["p"]), ("same, weighted p_bar", res["p_bar"])]
+    results: dict[str, Any] = {"checkpoint": _repo_path(args.checkpoint or DEFAULT_CHECKPOINT),
+                               "split": args.split, "main": res}
     for item in args.extra:
         path, _, label = item.partition("=")
         other = Checkpoint.load(path)
         r = evaluate_model(other.build(), other.normalizer, test, h, eps)
+        r["label"] = label or path
+        r["dataset"] = other.dataset
         results[f"extra:{label or path}"] = r
         rows.append((label or path, r["p"]))
     if args.ablations:
@@ -169,9 +182,11 @@ def main(argv: list[str] | None = None) -> int:
                                   ("transformer", "causal transformer, all features", {"arch": "transformer"})):
             cfg = train_mod.TrainConfig(**{**base.__dict__, **over})
             t0 = time.perf_counter()
-            ab, _ = train_mod.train_on(ds, cfg, progress=not args.no_progress)
+            ab, hist = train_mod.train_on(ds, cfg, progress=not args.no_progress)
             r = evaluate_model(ab.build(), ab.normalizer, test, h, eps)
             r["train_s"] = time.perf_counter() - t0
+            r["epochs"] = len(hist["val"])
+            r["label"] = label
             results[name] = r
             rows.append((label, r["p"]))
     table = markdown_tables(rows)
@@ -190,6 +205,8 @@ NOTES = """## How to read it
   changing one thing: the input features (gesture = palm, elbow, shoulder and their velocities;
   gaze = head position, head normal, gaze-table point psi and their velocities) or the encoder
   (a 2-layer causal transformer in place of the GRU, same decoder).
+- Extra rows (`--extra`) are other checkpoints evaluated on the same test trajectories; the
+  76-trajectory model's participants (dataset seed 2022) are all different people from these.
 - The data are simulated (services/robot_sim/person.py through perception's truth-mode sensing), not
   the paper's recordings; the figures say how well the model reads *our* simulated people. The
   paper's 2.025 cells is the error of its last predictive action in live trials, not one of these
@@ -213,6 +230,9 @@ def write_doc(path: Path, ckpt: Checkpoint, ds: PlacementSet, test: PlacementSet
         f"- dataset: `{ckpt.dataset.get('name', '?')}` ({len(ds)} trajectories, "
         f"{len(np.unique(ds.participant))} simulated participants, seed {ds.meta.get('seed', '?')}); "
         f"split by participant with seed {tr.get('split_seed', 0)}",
+        f"- training: {ckpt.dataset.get('n_train', '?')} training / {ckpt.dataset.get('n_val', '?')} validation "
+        f"trajectories, best epoch {ckpt.metrics.get('best_epoch')} of {ckpt.metrics.get('epochs_run')} "
+        f"(early stopping, patience {tr.get('patience')}), {ckpt.metrics.get('train_s', 0):.0f} s on this machine's CPU",
         f"- test split: {len(test)} trajectories of {len(np.unique(test.participant))} participants never seen in training",
         f"- points: 25/50/75/100% of the reach (from the hand starting to move to the cube touching the table) "
         f"and the release frame (after the dwell on the table); "
@@ -233,6 +253,17 @@ def write_doc(path: Path, ckpt: Checkpoint, ds: PlacementSet, test: PlacementSet
             ("mean euclidean error at release <= 0.5 cell", f"{m['release']['mean_err_cells']:.2f}", m["release"]["mean_err_cells"] <= 0.5),
             ("within tolerance at 75% >= 90%", f"{m['75%']['within_tol']:.0%}", m["75%"]["within_tol"] >= 0.9)):
         lines.append(f"| {text} | {value} | {'yes' if ok else 'NO'} |")
+    lines += ["", "## Observations (computed from the tables above)", ""]
+    for key, r in results.items():
+        if not isinstance(r, dict) or "label" not in r:
+            continue
+        d50 = r["p"]["50%"]["mean_err_cells"] - m["50%"]["mean_err_cells"]
+        drel = r["p"]["release"]["mean_err_cells"] - m["release"]["mean_err_cells"]
+        extra = f"; trained in {r['train_s']:.0f} s ({r['epochs']} epochs)" if "train_s" in r else ""
+        if "dataset" in r:
+            extra += f"; trained on `{r['dataset'].get('name')}` ({r['dataset'].get('n_train')} training trajectories)"
+        lines.append(f"- {r['label']}: mean error {d50:+.2f} cells at 50% and {drel:+.2f} at release against "
+                     f"the shipped model{extra}.")
     lines += ["", NOTES]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))

@@ -36,6 +36,11 @@ class IntentPredictor:
         if checkpoint.shape != (grid.n, grid.m):
             raise ValueError(f"intent checkpoint is for a {checkpoint.shape[0]}x{checkpoint.shape[1]} grid, "
                              f"the configured grid is {grid.n}x{grid.m}")
+        for name in ("cell", "x0", "y_center"):  # the map's cells must be the same places on the table
+            have = checkpoint.grid.get(name)
+            if have is not None and abs(float(have) - float(getattr(grid, name))) > 1e-6:
+                raise ValueError(f"intent checkpoint was trained with grid.{name}={have}, "
+                                 f"the configured grid has {getattr(grid, name)}")
         self.ckpt = checkpoint
         self.model = checkpoint.build()
         self.norm = checkpoint.normalizer

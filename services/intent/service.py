@@ -62,7 +62,7 @@ class IntentService(Service):
     def status(self) -> dict[str, Any]:
         p = self.predictor
         if p is None:
-            return {"checkpoint": None}
+            return {"checkpoint": None, "note": "loading the model"}
         return {"checkpoint": p.checkpoint_path, "arch": p.ckpt.arch, "grid": list(p.ckpt.shape),
                 "placement_id": p.placement_id, "frames_in_placement": p.frames, "resets": p.resets,
                 "skipped": p.skipped, "last_latency_ms": round(self.last_latency_ms, 3)}

@@ -43,24 +43,26 @@ class TrainConfig:
     layers: int = 1
     channels: int = 32
     dropout: float = 0.1
-    lr: float = 3e-3
+    lr: float = 1e-3
     weight_decay: float = 1e-4
     batch: int = 16
     epochs: int = 300
-    patience: int = 40
+    patience: int = 30
     seed: int = 0
     split_seed: int = 0
     s_x: float = 1.0
     s_y: float = 1.0
     noise: float = 0.05  # std of the Gaussian noise added to normalised inputs during training
-    history: int = 10  # h and eps of the weighted prediction, recorded for evaluation
-    decay: float = 0.1
+    history: int = 10  # h and eps of the weighted prediction (from intent.history / intent.decay),
+    decay: float = 0.1  # recorded for evaluation
 
 
 def feature_columns(ds: PlacementSet, group: str) -> np.ndarray:
     """Indices of the feature entries of an ablation group (``all``: every entry)."""
     if group == "all":
         return np.arange(ds.feature_size)
+    if group not in FEATURE_GROUPS:
+        raise ValueError(f"unknown feature group {group!r}; one of all, {', '.join(FEATURE_GROUPS)}")
     names = ds.meta.get("feature_names")
     if not names or len(names) != ds.feature_size:
         raise ValueError("the dataset has no feature names; ablations need them")
@@ -138,7 +140,7 @@ def train_on(ds: PlacementSet, cfg: TrainConfig, progress: bool = True,
     from services.intent.evaluate import evaluate_model
 
     tr, va, te = ds.split_by_participant(cfg.split_seed)
-    info = {**ds.meta.get("summary", {}), **(dataset_info or {}),
+    info = {**(dataset_info or {}), "seed": ds.meta.get("seed"), "sources": ds.meta.get("sources"),
             "n_train": len(tr), "n_val": len(va), "n_test": len(te)}
     ckpt, hist = train_model(ds.subset(tr), ds.subset(va), cfg, progress,
                              layout=int(ds.meta.get("layout", 1)), dataset_info=info)
@@ -159,21 +161,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("var/intent/model.pt"))
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-progress", action="store_true")
-    for f, default in TrainConfig.__dataclass_fields__.items():
-        ap.add_argument(f"--{f.replace('_', '-')}", dest=f"cfg_{f}", type=type(default.default),
-                        default=default.default)
+    options = [f for f in TrainConfig.__dataclass_fields__ if f not in ("history", "decay")]  # from intent.*
+    for f in options:
+        default = TrainConfig.__dataclass_fields__[f].default
+        ap.add_argument(f"--{f.replace('_', '-')}", dest=f"cfg_{f}", type=type(default), default=default)
     add_config_arguments(ap)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     settings = settings_from_args(args)
-    cfg = TrainConfig(**{f: getattr(args, f"cfg_{f}") for f in TrainConfig.__dataclass_fields__})
+    cfg = TrainConfig(**{f: getattr(args, f"cfg_{f}") for f in options})
     cfg.history, cfg.decay = settings.intent.history, settings.intent.decay
     if args.data:
         ds = PlacementSet.load(args.data)
         info = {"name": str(args.data)}
     else:
         from services.intent.dataset import load_or_generate
-        ds = load_or_generate(args.dataset, settings=settings, cache_dir=args.cache)
+        ds = load_or_generate(args.dataset, settings=settings, cache_dir=args.cache, progress=not args.no_progress)
         info = {"name": args.dataset}
     if ds.shape != (settings.grid.n, settings.grid.m):
         raise SystemExit(f"dataset grid {ds.shape} != configured grid {(settings.grid.n, settings.grid.m)}")

@@ -69,3 +69,12 @@ def test_the_dataset_is_cached_and_follows_the_configured_grid(tmp_path):
     assert ds.cell[:, 0].max() < 10 and ds.cell[:, 1].max() < 20
     again = load_or_generate("tiny", s, cache_dir=tmp_path, progress=False)
     np.testing.assert_array_equal(again.f, ds.f)
+
+
+def test_a_cached_dataset_recorded_with_other_person_or_perception_code_is_recorded_again(tmp_path):
+    ds = load_or_generate("tiny", cache_dir=tmp_path, progress=False)
+    ds.meta["sources"] = "stale"
+    ds.f[:] = 0.0
+    ds.save(tmp_path / "tiny_5x10.npz")
+    again = load_or_generate("tiny", cache_dir=tmp_path, progress=False)
+    assert again.meta["sources"] != "stale" and np.any(again.f != 0.0)

@@ -79,3 +79,5 @@ def test_a_checkpoint_for_another_grid_is_refused(small_checkpoint):
     ckpt, _, _ = small_checkpoint
     with pytest.raises(ValueError, match="grid"):
         IntentPredictor(Settings(grid={"n": 10, "m": 20}), ckpt)
+    with pytest.raises(ValueError, match="grid.cell"):
+        IntentPredictor(Settings(grid={"cell": 0.1}), ckpt)

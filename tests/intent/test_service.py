@@ -92,3 +92,22 @@ def test_the_service_process_starts_and_stops_on_sigterm(router_endpoint, settin
         assert proc.wait(timeout=10) == 0
     finally:
         stop_process(proc)
+
+
+def test_with_default_settings_the_service_uses_the_shipped_checkpoint(settings):
+    from services.intent.checkpoint import DEFAULT_CHECKPOINT
+
+    service = IntentService(settings)
+    stop = threading.Event()
+    th = threading.Thread(target=run_service, args=(service, stop), kwargs={"install_signals": False})
+    th.start()
+    try:
+        with Bus(settings, "test") as bus:
+            deadline = time.monotonic() + 20
+            while (status := wait_status(bus)).data.get("arch") is None and time.monotonic() < deadline:
+                time.sleep(0.1)  # the status queryable answers before the model has loaded
+            assert status.data["checkpoint"] == str(DEFAULT_CHECKPOINT)
+            assert status.data["grid"] == [5, 10] and status.data["arch"] == "gru"
+    finally:
+        stop.set()
+        th.join(timeout=10)

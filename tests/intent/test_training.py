@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from services.intent.data import PlacementSet, make_batch
-from services.intent.evaluate import POINT_NAMES, evaluate_model, markdown_tables, point_indices, score, weighted_maps
+from services.intent.evaluate import POINT_NAMES, markdown_tables, point_indices, score, weighted_maps
 from services.intent.model import FeatureNormalizer
 from services.intent.train import TrainConfig, feature_columns, train_model, train_on
 from services.perception.features import FEATURE_SIZE, GROUP_SLICE, VELOCITY_SLICE
