@@ -4,12 +4,18 @@
 model by one frame keeping its hidden state, pushes the raw map into the weighted history and returns
 a `Heatmap` stamped with the input's ``t``. The hidden state and the history are reset when a new
 placement starts (``Features.placement_id`` changes), after a gap longer than
-``intent.gap_reset_s`` in sim time, and when sim time goes backwards (a simulator reset).
+``intent.gap_reset_s`` in sim time, when sim time goes backwards (a simulator reset), and while the
+person rests: once 90 % of the valid palm positions of the last ``intent.rest_window_s`` lie within
+``intent.rest_radius_m`` of their median. The model was trained on sequences that begin with under a
+second of rest before the reach; without this, a long rest between placements drives the hidden state
+where it was never trained and the map grows confident about nothing (in any source, camera mode
+included, since it needs only the palm).
 A frame that cannot be used (wrong feature size or layout) is skipped and counted, never a crash.
 """
 from __future__ import annotations
 
 import logging
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +23,7 @@ import torch
 
 from services.intent.checkpoint import Checkpoint, find_checkpoint
 from services.intent.labels import WeightedPrediction
+from services.perception.features import FEATURE_INDEX
 from shared.config import Settings
 from shared.schemas import Features, Heatmap
 
@@ -51,6 +58,11 @@ class IntentPredictor:
         self.last_t: float | None = None
         self.frames = 0  # frames since the last reset
         self.resets = 0
+        self.rest_resets = 0
+        self.rest_window_s = settings.intent.rest_window_s
+        self.rest_radius_m = settings.intent.rest_radius_m
+        self._palm: deque[tuple[float, np.ndarray]] = deque()
+        self._palm_index = [FEATURE_INDEX[f"palm.{axis}"] for axis in "xyz"]
         self.skipped = 0
         self._warned: set[str] = set()
 
@@ -59,6 +71,20 @@ class IntentPredictor:
         self.history.reset()
         self.frames = 0
         self.resets += 1
+        self._palm.clear()
+
+    def _resting(self, msg: Features) -> bool:
+        """Whether the palm has stayed put for the whole rest window (noise-tolerant)."""
+        if msg.valid[self._palm_index].all():
+            self._palm.append((msg.t, msg.f[self._palm_index].astype(float)))
+        while self._palm and msg.t - self._palm[0][0] > self.rest_window_s:
+            self._palm.popleft()
+        if len(self._palm) < 2 or self._palm[-1][0] - self._palm[0][0] < 0.9 * self.rest_window_s:
+            return False
+        points = np.array([p for _, p in self._palm])
+        # robust to the odd swapped or jumping keypoint: 90 % of the samples near their median
+        near = np.linalg.norm(points - np.median(points, axis=0), axis=1) < self.rest_radius_m
+        return bool(near.mean() >= 0.9)
 
     def _skip(self, why: str) -> None:
         self.skipped += 1
@@ -78,6 +104,9 @@ class IntentPredictor:
         gap = self.last_t is not None and (msg.t - self.last_t > self.gap_reset_s or msg.t < self.last_t)
         if new_placement or gap or self.last_t is None:
             self.reset()
+        elif self._resting(msg):
+            self.reset()
+            self.rest_resets += 1
         self.placement_id = msg.placement_id
         self.last_t = msg.t
         x = torch.from_numpy(self.norm.transform(msg.f, msg.valid))[None]

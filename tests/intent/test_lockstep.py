@@ -35,5 +35,5 @@ def test_simulator_to_perception_to_intent_predicts_the_placed_cell_before_relea
                         assert intent.step(feat) is not None
     finally:
         sim.close()
-    assert intent.resets == 3  # one per placement (the stream has no gaps)
+    assert intent.resets - intent.rest_resets == 3  # one per placement (the stream has no gaps), plus rests
     assert sum(hits) >= 2, hits

@@ -81,3 +81,41 @@ def test_a_checkpoint_for_another_grid_is_refused(small_checkpoint):
         IntentPredictor(Settings(grid={"n": 10, "m": 20}), ckpt)
     with pytest.raises(ValueError, match="grid.cell"):
         IntentPredictor(Settings(grid={"cell": 0.1}), ckpt)
+
+
+@pytest.mark.parametrize("participant", [0, 3, 5, 8])
+def test_a_long_rest_keeps_resetting_the_state_so_the_map_never_grows_confident_about_nothing(participant):
+    settings = Settings()
+    with_rule = IntentPredictor(settings)  # the shipped checkpoint
+    without = IntentPredictor(Settings(intent={"rest_window_s": 1e6}))
+    rest = frames_at_rest(settings, participant, seconds=20.0)
+    p_hat = [with_rule.step(m).p_hat for m in rest]
+    assert with_rule.rest_resets >= 10  # about one per rest window
+    assert max(p_hat) < settings.planner.gamma
+    # what the rule prevents: a drifting hidden state over a long rest (seen for these participants)
+    assert max(without.step(m).p_hat for m in rest) > settings.planner.gamma
+
+
+def test_a_reach_is_never_mistaken_for_rest(small_checkpoint):
+    ckpt, _, ds = small_checkpoint
+    pred = IntentPredictor(Settings(), ckpt)
+    for p in range(len(ds)):
+        pred.reset()
+        for m in frames(ds, p, placement_id=p):
+            pred.step(m)
+    assert pred.rest_resets == 0  # training sequences hold under a second of rest before the reach
+
+
+def frames_at_rest(settings, participant, seconds):
+    """Feature frames of a simulated participant resting at the table, through truth-mode perception."""
+    from services.intent.dataset import _skeleton
+    from services.perception.pipeline import PerceptionCore
+    from services.robot_sim.person import Person
+    from services.robot_sim.world import layout_for
+
+    person = Person(settings.grid, layout_for(settings), participant_seed=participant)
+    perception = PerceptionCore(settings)
+    perception.reset(seed=participant)
+    frames = (perception.on_skeleton(_skeleton(person.pose(k / 30.0), k / 30.0, person.style.side, 1))
+              for k in range(int(seconds * 30)))
+    return [f for f in frames if f is not None]
