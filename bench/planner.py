@@ -92,7 +92,8 @@ def action_timings(seed: int, n: int = 30) -> dict:
     from shared.schemas import Heatmap, ObjectDetection, RobotState
 
     settings = Settings(planner={"ompl_process": False})
-    cache = build_goal_cache(settings.grid, settings.planner.traverse_height, settings.planner.pregrasp_clearance)
+    cache = build_goal_cache(settings.grid, settings.planner.traverse_height, settings.planner.pregrasp_clearance,
+                             traverse_offset=(settings.planner.traverse_offset_near, settings.planner.traverse_offset_far))
     rng = np.random.default_rng(seed)
     pred, defi, ret = [], [], []
     for k in range(n):

@@ -166,6 +166,10 @@ class PlannerConfig(BaseModel):
     tol_y_cells: int = Field(2, ge=0)
     # motions (services/planner/README.md)
     traverse_height: float = Field(0.20, gt=0.05, le=0.6, description="TCP height above the table for traversals")
+    # the traversal pose stops short of its cell, towards the robot, so that neither the gripper nor
+    # the arm hides the cell from the overhead camera (x offset at the grid's near and far edge)
+    traverse_offset_near: float = Field(-0.10, ge=-0.4, le=0.4, description="traversal x offset at the near edge, m")
+    traverse_offset_far: float = Field(-0.20, ge=-0.4, le=0.4, description="traversal x offset at the far edge, m")
     pregrasp_clearance: float = Field(0.05, gt=0, le=0.3, description="TCP height above the cube top at pre-grasp")
     bin_pos: list[float] = Field(default_factory=lambda: [0.10, -0.60, 0.25],
                                  description="world TCP position where the cube is dropped into the bin")

@@ -474,6 +474,8 @@ class ResetRequest(Message):
 
     seed: int = 0
     rate: float | None = None  # realtime pacing factor from now on (sim s per wall s); None keeps it
+    participant_seed: int = 0  # the participant who sits down for the trial
+    style: dict = field(default_factory=dict)  # overrides of their drawn style
 
 
 @dataclass(kw_only=True)

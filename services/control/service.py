@@ -42,8 +42,9 @@ class ZenohWorkcell:
         state = self.state.get()
         return state.t if state is not None else 0.0
 
-    def reset(self, seed: int, rate: float) -> None:
-        self._request(self.bus.keys.sim_reset, ResetRequest(t=self._now(), seed=seed, rate=rate))
+    def reset(self, seed: int, rate: float, participant_seed: int = 0, style: dict | None = None) -> None:
+        self._request(self.bus.keys.sim_reset, ResetRequest(t=self._now(), seed=seed, rate=rate,
+                                                            participant_seed=participant_seed, style=style or {}))
 
     def set_mode(self, mode: str) -> None:
         self._request(self.bus.keys.planner_mode, ModeRequest(t=self._now(), mode=mode))

@@ -55,7 +55,7 @@ def random_slots(grid: GridConfig, count: int, seed: int) -> list[tuple[int, int
 class Workcell(Protocol):
     """What the runner needs from the rest of the system."""
 
-    def reset(self, seed: int, rate: float) -> None: ...
+    def reset(self, seed: int, rate: float, participant_seed: int = 0, style: dict | None = None) -> None: ...
     def set_mode(self, mode: str) -> None: ...
     def start_placement(self, cell: tuple[int, int], participant_seed: int, style: dict, seed: int,
                         placement_id: int) -> dict[str, Any]: ...
@@ -73,7 +73,8 @@ class TrialAborted(Exception):
 
 class TrialRunner:
     def __init__(self, workcell: Workcell, store: Store, grid: GridConfig, placement_timeout_s: float = 60.0,
-                 ready_timeout_s: float = 60.0) -> None:
+                 ready_timeout_s: float = 60.0, settle_s: float = 1.5) -> None:
+        self.settle_s = settle_s
         self.workcell, self.store, self.grid = workcell, store, grid
         self.placement_timeout_s = placement_timeout_s
         self.ready_timeout_s = ready_timeout_s
@@ -106,8 +107,12 @@ class TrialRunner:
         self._drain()
         try:
             self.store.set_status(trial_id, "running")
-            self.workcell.reset(seed=spec.seed, rate=spec.sim_rate)
+            # mode first: a planner leaving a predictive action may move the arm; the reset then puts
+            # it back at ready and clears the planner's action state (sim_reset event)
             self.workcell.set_mode(spec.mode)
+            self.workcell.reset(seed=spec.seed, rate=spec.sim_rate, participant_seed=spec.participant_seed,
+                                style=spec.style)
+            self._settle(self.settle_s)
             for idx, slot in enumerate(spec.slots):
                 self.current_placement = idx
                 self._run_placement(trial_id, idx, slot, spec)
@@ -149,6 +154,21 @@ class TrialRunner:
     def _sim_time(self) -> float | None:
         state = self.workcell.robot_state()
         return state.t if state is not None else None
+
+    def _settle(self, seconds: float) -> None:
+        """Let ``seconds`` of sim time pass (the participant sits still, every filter settles)."""
+        start = self._sim_time()
+        deadline = time.monotonic() + 30.0 + seconds * 10
+        while time.monotonic() < deadline:
+            if self._abort.is_set():
+                raise TrialAborted()
+            now = self._sim_time()
+            if start is None:
+                start = now
+            elif now is not None and (now - start >= seconds or now < start):
+                return
+            time.sleep(0.02)
+        raise TrialFailed("sim time does not advance")
 
     def _wait_ready(self) -> None:
         deadline = time.monotonic() + self.ready_timeout_s

@@ -246,12 +246,16 @@ class GoalCache:
     yaw: float
     q: dict[str, np.ndarray]
     ok: dict[str, np.ndarray]
+    traverse_offset: tuple[float, float] = (0.0, 0.0)  # x offset of the traversal pose, near and far edge
 
     def goal(self, name: str, cell: tuple[int, int] | list[int]) -> np.ndarray:
         i, j = int(cell[0]), int(cell[1])
         return self.q[name][i, j]
 
     def tcp_target(self, name: str, x: float, y: float) -> np.ndarray:
+        """Where the TCP goes for goal ``name`` of a cube at table point (x, y)."""
+        if name == "traverse":
+            x = x + traverse_dx(self.grid, self.traverse_offset, x)
         return np.array([x, y, self.grid.table_z + self.heights[name]])
 
     def solve_at(self, name: str, x: float, y: float, seed: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -266,16 +270,25 @@ def goal_heights(traverse_height: float, pregrasp_clearance: float) -> dict[str,
     return {"traverse": traverse_height, "pregrasp": CUBE_SIZE + pregrasp_clearance, "grasp": 0.5 * CUBE_SIZE}
 
 
+def traverse_dx(grid: GridConfig, offset: tuple[float, float], x: float | np.ndarray) -> float | np.ndarray:
+    """The traversal pose's x offset for a cube at x: linear from the grid's near to its far edge."""
+    s = np.clip((np.asarray(x) - grid.x0) / (grid.n * grid.cell), 0.0, 1.0)
+    return offset[0] + s * (offset[1] - offset[0])
+
+
 def build_goal_cache(grid: GridConfig, traverse_height: float = 0.20, pregrasp_clearance: float = 0.05,
-                     yaw: float | None = None) -> GoalCache:
+                     yaw: float | None = None, traverse_offset: tuple[float, float] = (0.0, 0.0)) -> GoalCache:
     """Solve every cell's three goals at once (batched IK), then repair misses from a neighbour."""
     yaw = ready_yaw() if yaw is None else yaw
     heights = goal_heights(traverse_height, pregrasp_clearance)
     R_des = top_down_rotation(yaw)
-    xy = np.array([[grid.cell_center(i, j) for j in range(grid.m)] for i in range(grid.n)])  # (n, m, 2)
+    centres = np.array([[grid.cell_center(i, j) for j in range(grid.m)] for i in range(grid.n)])  # (n, m, 2)
     qs, oks = {}, {}
     seed = arm.READY_Q
     for name in GOAL_NAMES:
+        xy = centres.copy()
+        if name == "traverse":
+            xy[..., 0] += traverse_dx(grid, traverse_offset, centres[..., 0])
         z = np.full(xy.shape[:-1] + (1,), grid.table_z + heights[name])
         targets = np.concatenate([xy, z], axis=-1).reshape(-1, 3)
         q, e = solve_ik(targets, R_des, seed, nominal=arm.READY_Q)
@@ -299,4 +312,4 @@ def build_goal_cache(grid: GridConfig, traverse_height: float = 0.20, pregrasp_c
                 break
         qs[name], oks[name] = q, ok
         seed = q.reshape(-1, DOF)  # the next goal starts from this one (they differ only in height)
-    return GoalCache(grid, heights, yaw, qs, oks)
+    return GoalCache(grid, heights, yaw, qs, oks, tuple(traverse_offset))

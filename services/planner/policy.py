@@ -131,7 +131,8 @@ class ActionManager:
         self.mode = self.cfg.mode
         # default: OMPL in this process (lockstep studies); the service passes the worker process
         self.motion = motion or MotionPlanner(self.cfg, InProcessOmpl(self.cfg.seed))
-        self.goals = goals or build_goal_cache(self.grid, self.cfg.traverse_height, self.cfg.pregrasp_clearance)
+        self.goals = goals or build_goal_cache(self.grid, self.cfg.traverse_height, self.cfg.pregrasp_clearance,
+                                               traverse_offset=(self.cfg.traverse_offset_near, self.cfg.traverse_offset_far))
         self.clock = clock
         self.lock = threading.RLock()
         self.robot: RobotState | None = None

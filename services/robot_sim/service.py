@@ -73,7 +73,11 @@ class RobotSimService(Service):
             self.counters.inc("bad_requests")
             return Reply(t=self.sim.t, ok=False, error=f"rate {rate} is outside (0, 100]")
         with self.lock:
-            self.sim.reset(req.seed, keep_time=True)
+            try:
+                self.sim.reset(req.seed, keep_time=True, participant_seed=req.participant_seed, style=req.style)
+            except (TypeError, ValueError) as exc:
+                self.counters.inc("bad_requests")
+                return Reply(t=self.sim.t, ok=False, error=f"bad participant style: {exc}")
             self._drain_trajectories()
             if rate is not None:
                 self.sim.rate = float(rate)

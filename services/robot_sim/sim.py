@@ -92,12 +92,15 @@ class Simulator:
         self.reset(0)
 
     # ---- lifecycle ------------------------------------------------------------------------------
-    def reset(self, seed: int = 0, keep_time: bool = False) -> None:
+    def reset(self, seed: int = 0, keep_time: bool = False, participant_seed: int = 0,
+              style: dict[str, Any] | None = None) -> None:
         """Arm at ready and at rest, gripper open, cubes parked, the person at rest.
 
         The clock restarts at 0 unless ``keep_time`` (the service keeps it running, so sim time
-        never goes backwards on the bus).
+        never goes backwards on the bus). The participant of the trial sits down now, so that the
+        person does not jump when the first placement starts.
         """
+        person_style = PersonStyle.draw(participant_seed).with_overrides(style or {})
         m, d, ids = self.model, self.data, self.ids
         t_keep = float(d.time) if keep_time else 0.0
         mujoco.mj_resetData(m, d)
@@ -110,7 +113,7 @@ class Simulator:
         self.cube_state = ["parked"] * W.N_CUBES
         for c in range(W.N_CUBES):
             self._set_kinematic(c, W.PARK + np.array([0.0, 0.1 * c, 0.0]), 0.0)
-        self.person = Person(self.grid, self.layout, 0)
+        self.person = Person(self.grid, self.layout, participant_seed, person_style)
         self.person_cube: int | None = None
         self.plan = None
         self.placement_id = None
@@ -165,7 +168,8 @@ class Simulator:
         free = [c for c in range(W.N_CUBES) if self.cube_state[c] == "parked"]
         if not free:
             raise ValueError("no cube available (all are held)")
-        self.person = Person(self.grid, self.layout, participant_seed, person_style)
+        if (participant_seed, person_style) != (self.person.participant_seed, self.person.style):
+            self.person = Person(self.grid, self.layout, participant_seed, person_style)  # a new participant
         plan = self.person.plan(cell, t, seed, force=force)
         self.plan = plan
         self.placement_id = placement_id if placement_id is not None else (self.placement_id or 0) + 1
