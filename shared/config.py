@@ -17,11 +17,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
+from contextvars import ContextVar
 from pathlib import Path
 from typing import Any, Literal, Sequence
 
 from pydantic import BaseModel, Field, field_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
+
+
+#: the config file named by --config for the settings being built (never written to os.environ)
+_CONFIG_FILE: ContextVar[str | None] = ContextVar("handover_config_file", default=None)
 
 
 class GridConfig(BaseModel):
@@ -243,7 +248,7 @@ class Settings(BaseSettings):
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
         sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
-        path = os.environ.get("HANDOVER_CONFIG")
+        path = _CONFIG_FILE.get() or os.environ.get("HANDOVER_CONFIG")
         if path:
             sources.append(TomlConfigSettingsSource(settings_cls, toml_file=path))
         return tuple(sources)
@@ -278,9 +283,11 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def settings_from_args(args: argparse.Namespace) -> Settings:
-    if getattr(args, "config", None):
-        os.environ["HANDOVER_CONFIG"] = str(args.config)
-    return _deep_settings(overrides_to_dict(getattr(args, "overrides", [])))
+    token = _CONFIG_FILE.set(str(args.config) if getattr(args, "config", None) else None)
+    try:
+        return _deep_settings(overrides_to_dict(getattr(args, "overrides", [])))
+    finally:
+        _CONFIG_FILE.reset(token)
 
 
 def _deep_settings(overrides: dict[str, Any]) -> Settings:

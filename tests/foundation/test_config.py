@@ -39,3 +39,10 @@ def test_grid_cells_and_points_agree_for_any_grid_size():
             for j in range(m):
                 assert g.cell_of(*g.cell_center(i, j)) == (i, j)
         assert g.cell_of(g.x0 - 0.01, 0.0) is None
+
+
+def test_a_config_file_on_the_command_line_does_not_leak_into_later_settings(tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('workcell = "elsewhere"\n')
+    assert load_settings(["--config", str(cfg)]).workcell == "elsewhere"
+    assert Settings().workcell == "wc0"
