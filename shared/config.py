@@ -188,6 +188,7 @@ class PlannerConfig(BaseModel):
     dwell_s: float = Field(0.3, ge=0, description="min sim time between two predictive trajectories")
     persist: int = Field(2, ge=1, description="heatmaps in a row a new predictive cell must win")
     retry_s: float = Field(0.1, gt=0, description="retry a blocked motion after this much sim time")
+    predictive_abandon_s: float = Field(2.0, gt=0, description="back to ready after a prediction nothing came of")
     status_period_s: float = Field(0.2, gt=0, description="service: re-publish the status this often (wall) while moving")
     # reconciling with the measured state (services/planner/README.md)
     reconcile_grace_s: float = Field(

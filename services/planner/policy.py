@@ -26,7 +26,9 @@ No stop-and-go storms - the hysteresis, all on sim time:
    consecutive heatmaps before it may preempt;
 3. dwell: at least ``dwell_s`` between two predictive trajectories;
 4. re-arming: after an object is handled, predictive actions wait until p_hat falls to gamma or
-   below (or a heatmap of a new placement_id arrives), so the last reach cannot send the arm back.
+   below (or a heatmap of a new placement_id arrives), so the last reach cannot send the arm back;
+5. abandoning: a predictive action that arrived, with no object found and no heatmap above gamma
+   for ``predictive_abandon_s``, returns to ready (a false alarm does not leave the arm hovering).
 Definitive actions bypass 2 and 3: the detected position is the truth.
 
 Following the simulator (`_reconcile`, on every step): the running trajectory is only trusted while
@@ -148,6 +150,7 @@ class ActionManager:
         self._ids = itertools.count(1)
         self._candidate: tuple[list[int] | None, int] = (None, 0)
         self._last_predictive_t = -np.inf
+        self._last_confident_t = -np.inf
         self._retry_t = -np.inf
         self._bin_q: np.ndarray | None = None
         self._pending_goal: list[int] | None = None
@@ -210,6 +213,7 @@ class ActionManager:
         self.armed = True
         self._candidate = (None, 0)
         self._last_predictive_t = -np.inf
+        self._last_confident_t = -np.inf
         self._retry_t = -np.inf
         self._last_grasp_t = -np.inf
         self._dropped_t = -np.inf
@@ -315,6 +319,8 @@ class ActionManager:
                 self._count("heatmap_wrong_shape")
                 return []
             pre = self._reconcile(msg.t)
+            if msg.p_hat > self.cfg.gamma:
+                self._last_confident_t = msg.t
             d = self._predictive_decision(msg)
             if d is None:
                 return pre
@@ -462,6 +468,15 @@ class ActionManager:
             if not retry:
                 return None
             self._retry_t = t
+            d = self._return_decision(t)
+        elif act.kind == "predictive":
+            # a prediction nothing came of (no object, the heatmap lost confidence): back to ready,
+            # where the robot waits for the next placement, instead of hovering forever
+            quiet = t - max(self._last_confident_t, act.end_t)
+            if quiet < self.cfg.predictive_abandon_s or self.object_pos is not None or not retry:
+                return None
+            self._retry_t = t
+            self._count("predictions_abandoned")
             d = self._return_decision(t)
         elif act.kind == "return":
             self.active = None

@@ -351,3 +351,20 @@ def test_the_simulators_grasp_event_also_marks_the_last_grasp(goals):
     assert trajectories(m.on_detection(detection(s, 4.9, (1, 1)))) == []
     (defi,) = trajectories(m.on_detection(detection(s, 5.1, (1, 1))))
     assert defi.goal_cell == [1, 1]
+
+
+def test_a_prediction_nothing_came_of_returns_the_arm_to_ready(goals):
+    m, s = make_manager(goals)
+    (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (2, 3), 0.6)))
+    end = pred.times[-1]
+    m.on_robot_state(RobotState(t=end + 0.05, q=pred.q[-1], dq=np.zeros(7), holding=False, at_ready=False))
+    # confident heatmaps keep it hovering, whatever the wait
+    for k in range(40):
+        assert trajectories(m.on_heatmap(heatmap(end + 0.1 * k, (2, 3), 0.6)) + m.tick(end + 0.1 * k)) == []
+    quiet_from = end + 4.0
+    m.on_heatmap(heatmap(quiet_from, (2, 3), 0.1))
+    assert trajectories(m.tick(quiet_from + s.planner.predictive_abandon_s - 0.5)) == []
+    (ret,) = trajectories(m.tick(quiet_from + s.planner.predictive_abandon_s + 0.05))
+    assert ret.kind == "return" and ret.stage == "ready"
+    np.testing.assert_allclose(ret.q[0], pred.q[-1], atol=1e-9)
+    np.testing.assert_allclose(ret.q[-1], arm.READY_Q)
