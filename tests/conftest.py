@@ -4,6 +4,7 @@ Everything runs on 127.0.0.1 with multicast scouting off (shared/bus.py never en
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import subprocess
@@ -78,3 +79,19 @@ def reference_dir() -> Path:
     if not REFERENCE.is_dir():
         pytest.skip("../shared/reference is not beside the repo")
     return REFERENCE
+
+
+@contextlib.contextmanager
+def running_stack(tmp: Path, api_token: str | None = None, timeout: float = 120.0):
+    """The whole stack under supervisord on free loopback ports, healthy; stopped afterwards."""
+    from shared.stack import Stack
+
+    settings = Settings(zenoh={"router": f"tcp/127.0.0.1:{free_port()}"}, run_dir=tmp / "run",
+                        control={"port": free_port(), "db": str(tmp / "handover.db"), "api_token": api_token})
+    stack = Stack(settings)
+    try:
+        stack.up(timeout=timeout)
+        stack.wait_healthy(timeout=timeout)
+        yield stack
+    finally:
+        stack.down()

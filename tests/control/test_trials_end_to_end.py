@@ -11,11 +11,9 @@ import httpx
 import pytest
 
 from shared.bus import Bus
-from shared.config import Settings
 from shared.schemas import RobotState
-from shared.stack import Stack
 
-from tests.conftest import free_port
+from tests.conftest import running_stack
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 TOKEN = "test-token"
@@ -23,16 +21,8 @@ TOKEN = "test-token"
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("e2e")
-    settings = Settings(zenoh={"router": f"tcp/127.0.0.1:{free_port()}"}, run_dir=tmp / "run",
-                        control={"port": free_port(), "db": str(tmp / "handover.db"), "api_token": TOKEN})
-    st = Stack(settings)
-    try:
-        st.up(timeout=120)
-        st.wait_healthy(timeout=120)
+    with running_stack(tmp_path_factory.mktemp("e2e"), api_token=TOKEN) as st:
         yield st
-    finally:
-        st.down()
 
 
 @pytest.fixture(scope="module")

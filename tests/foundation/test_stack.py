@@ -10,11 +10,10 @@ from pathlib import Path
 import msgpack
 import pytest
 
-from shared.config import Settings
 from shared.keys import Keys
-from shared.stack import PROGRAMS, SERVICES, Stack
+from shared.stack import PROGRAMS, SERVICES
 
-from tests.conftest import ROOT, free_port, stop_process
+from tests.conftest import ROOT, free_port, running_stack, stop_process
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -36,15 +35,8 @@ def project_processes(run_dir: Path) -> list[int]:
 
 @pytest.fixture
 def stack(tmp_path):
-    settings = Settings(zenoh={"router": f"tcp/127.0.0.1:{free_port()}"}, run_dir=tmp_path / "run",
-                        control={"port": free_port(), "db": str(tmp_path / "handover.db")})
-    st = Stack(settings)
-    try:
-        st.up(timeout=90)
-        st.wait_healthy(timeout=90)
+    with running_stack(tmp_path) as st:
         yield st
-    finally:
-        st.down()
 
 
 def test_up_starts_every_program_and_each_service_is_healthy(stack):
