@@ -14,16 +14,11 @@ from pathlib import Path
 
 import pytest
 
+from bench.common import free_port  # noqa: F401 (re-exported to the tests)
 from shared.config import Settings
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT.parent / "shared" / "reference"
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_port(port: int, timeout: float = 10.0) -> None:
@@ -95,3 +90,22 @@ def running_stack(tmp: Path, api_token: str | None = None, timeout: float = 120.
         yield stack
     finally:
         stack.down()
+
+
+def wait_reply(bus, key: str, timeout: float = 30.0, until=lambda reply: True):
+    """Ask the queryable on ``key`` (a StatusRequest) until it answers with a reply ``until`` accepts."""
+    from shared.bus import BusError
+    from shared.schemas import StatusRequest
+
+    deadline = time.monotonic() + timeout
+    last = "no reply"
+    while time.monotonic() < deadline:
+        try:
+            reply = bus.request(key, StatusRequest(t=0.0), timeout=1.0)
+            if until(reply):
+                return reply
+            last = f"reply not ready: {reply.data}"
+        except BusError as exc:
+            last = str(exc)
+        time.sleep(0.1)
+    raise TimeoutError(f"{key}: {last}")

@@ -12,7 +12,7 @@ from shared.bus import Bus, BusError
 from shared.codec import packb
 from shared.schemas import Heartbeat, HumanSkeleton, Reply, StatusRequest
 
-from tests.conftest import ROOT, service_env, stop_process
+from tests.conftest import ROOT, service_env, stop_process, wait_reply
 
 COUNTER = Path(__file__).with_name("skeleton_counter.py")
 
@@ -33,14 +33,7 @@ def counter_process(router_endpoint):
 
 
 def wait_status(bus: Bus, service: str, timeout: float = 15.0) -> Reply:
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            return bus.request(bus.keys.status(service), StatusRequest(t=0.0), timeout=1.0)
-        except BusError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.1)
+    return wait_reply(bus, bus.keys.status(service), timeout)
 
 
 def test_messages_cross_between_processes_and_bad_ones_are_dropped_and_counted(settings, counter_process):

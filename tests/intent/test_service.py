@@ -8,23 +8,16 @@ import numpy as np
 import pytest
 
 from services.intent.service import IntentService
-from shared.bus import Bus, BusError
+from shared.bus import Bus
 from shared.codec import packb
-from shared.schemas import Features, Heatmap, StatusRequest
+from shared.schemas import Features, Heatmap
 from shared.service import run_service
 
-from tests.conftest import ROOT, service_env, stop_process
+from tests.conftest import ROOT, service_env, stop_process, wait_reply
 
 
 def wait_status(bus, timeout=20.0):
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            return bus.request(bus.keys.status("intent"), StatusRequest(t=0.0), timeout=1.0)
-        except BusError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.1)
+    return wait_reply(bus, bus.keys.status("intent"), timeout)
 
 
 @pytest.fixture

@@ -14,7 +14,7 @@ from shared import arm
 from shared.bus import Bus
 from shared.schemas import (Heatmap, ModeRequest, ObjectDetection, PlannerStatus, Reply, RobotState, StatusRequest,
                             Trajectory, TrialEvent)
-from tests.conftest import ROOT, service_env, stop_process
+from tests.conftest import ROOT, service_env, stop_process, wait_reply
 
 
 def _heatmap(t, cell, p_hat):
@@ -37,17 +37,7 @@ def _next(q: queue.Queue, pred, timeout=15.0):
 
 def _wait_for_service(bus: Bus, timeout=30.0) -> None:
     """Until the service reports itself ready (its subscriptions are declared)."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if "planner" in bus.alive_services(timeout=0.5):
-            try:
-                reply = bus.request(bus.keys.status("planner"), StatusRequest(t=0.0), timeout=2.0)
-                if reply.ok and reply.data.get("ready"):
-                    return
-            except Exception:
-                pass
-        time.sleep(0.1)
-    raise TimeoutError("the planner service did not come up")
+    wait_reply(bus, bus.keys.status("planner"), timeout, until=lambda r: r.ok and r.data.get("ready"))
 
 
 @pytest.mark.slow

@@ -13,8 +13,8 @@ import pytest
 
 from shared import arm
 from shared.bus import Bus
-from shared.schemas import Heatmap, PlannerStatus, ResetRequest, RobotState, StatusRequest, Trajectory, TrialEvent
-from tests.conftest import ROOT, service_env, stop_process
+from shared.schemas import Heatmap, PlannerStatus, ResetRequest, RobotState, Trajectory, TrialEvent
+from tests.conftest import ROOT, service_env, stop_process, wait_reply
 
 pytest.importorskip("services.robot_sim.sim")
 
@@ -26,19 +26,9 @@ def _heatmap(t, cell, p_hat=0.8):
 
 
 def _wait_ready(bus: Bus, names, timeout=60.0) -> None:
-    deadline = time.monotonic() + timeout
-    pending = set(names)
-    while pending and time.monotonic() < deadline:
-        for name in list(pending):
-            try:
-                reply = bus.request(bus.keys.status(name), StatusRequest(t=0.0), timeout=1.0)
-                if reply.ok and (name != "planner" or reply.data.get("ready")):
-                    pending.discard(name)
-            except Exception:
-                pass
-        time.sleep(0.1)
-    if pending:
-        raise TimeoutError(f"{sorted(pending)} did not come up")
+    for name in names:
+        wait_reply(bus, bus.keys.status(name), timeout,
+                   until=lambda r, name=name: r.ok and (name != "planner" or r.data.get("ready")))
 
 
 def _drive(bus, state, trajs, cell, until, timeout=20.0):

@@ -10,10 +10,10 @@ import pytest
 
 from services.robot_sim.executor import joint_move
 from shared import arm
-from shared.bus import Bus, BusError
-from shared.schemas import (HumanSkeleton, PlacementRequest, ResetRequest, RobotState, StatusRequest, StopRequest,
+from shared.bus import Bus
+from shared.schemas import (HumanSkeleton, PlacementRequest, ResetRequest, RobotState, StopRequest,
                             TrialEvent)
-from tests.conftest import ROOT, service_env, stop_process
+from tests.conftest import ROOT, service_env, stop_process, wait_reply
 
 
 @pytest.fixture
@@ -28,14 +28,7 @@ def sim_process(router_endpoint):
 
 
 def wait_state(bus: Bus, timeout: float = 30.0):
-    deadline = time.monotonic() + timeout
-    while True:
-        try:
-            return bus.request(bus.keys.sim_state, StatusRequest(t=0.0), timeout=1.0)
-        except BusError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
+    return wait_reply(bus, bus.keys.sim_state, timeout)
 
 
 def test_service_streams_answers_requests_and_survives_bad_ones(settings, sim_process):
