@@ -1,10 +1,12 @@
 """Bus benchmark: round-trip latency between two processes, the bus helper beside raw zenoh-python.
 
 A second process echoes every ping. Raw: bytes in, the same bytes out, no decoding. Raw+msgpack:
-plain msgpack unpack/pack on both sides (what a user without the helper would write). Helper: a
+plain msgpack unpack/pack on both sides (what a user without the helper would write). Typed, not
+validated: the project's codec turns the payload into a `Features` with its NumPy arrays and back, but
+nothing is checked - the floor under any typed helper built on msgpack and NumPy. Helper: a
 `Features` message decoded and validated by `Bus.subscribe`, re-encoded by `Publisher.put`, and decoded
-again on return. Both run in the same session pair, interleaved in rounds, so their ratio is fair on a
-noisy machine. Also: decoded messages per second in one process.
+again on return. All run in the same session pair, interleaved in rounds, so their ratios are fair on
+a noisy machine. Also: decoded messages per second in one process.
 
     python -m bench.bus [--rounds 2000]
 """
@@ -21,6 +23,7 @@ import numpy as np
 import zenoh
 
 from bench.common import free_port, percentiles, print_table, write_results
+from shared import codec
 from shared.bus import Bus
 from shared.config import Settings
 from shared.schemas import Features
@@ -30,6 +33,16 @@ SIZES = {"200 B": 25, "100 KB": 25_000}  # float32 entries of Features.f -> enco
 
 def features(k: int) -> Features:
     return Features(t=1.0, f=np.ones(k, dtype=np.float32), valid=np.ones(k, dtype=bool))
+
+
+def typed_unvalidated(payload: bytes) -> Features:
+    fields = codec.unpackb(payload)
+    fields.pop("v")
+    return Features(**fields)  # a dataclass: constructing it checks nothing
+
+
+def encode_unvalidated(msg: Features) -> bytes:
+    return codec.packb(msg.to_dict())
 
 
 def echo(port: int) -> None:
@@ -43,12 +56,18 @@ def echo(port: int) -> None:
                                                congestion_control=zenoh.CongestionControl.BLOCK)
         bus.session.declare_subscriber(bus.keys.bench("msgpack_ping"),
                                        lambda s: mp_pub.put(msgpack.packb(msgpack.unpackb(s.payload.to_bytes()))))
+        typed_pub = bus.session.declare_publisher(bus.keys.bench("typed_pong"),
+                                                  congestion_control=zenoh.CongestionControl.BLOCK)
+        bus.session.declare_subscriber(
+            bus.keys.bench("typed_ping"),
+            lambda s: typed_pub.put(encode_unvalidated(typed_unvalidated(s.payload.to_bytes()))))
         pub = bus.publisher(bus.keys.bench("bus_pong"))
         bus.subscribe(bus.keys.bench("bus_ping"), Features, pub.put)
         print("ready", flush=True)
         sys.stdin.readline()  # until the parent closes stdin
         raw_pub.undeclare()
         mp_pub.undeclare()
+        typed_pub.undeclare()
 
 
 def measure(rounds: int) -> dict:
@@ -67,6 +86,10 @@ def measure(rounds: int) -> dict:
                                                    congestion_control=zenoh.CongestionControl.BLOCK)
             bus.session.declare_subscriber(bus.keys.bench("msgpack_pong"),
                                            lambda s: (msgpack.unpackb(s.payload.to_bytes()), got.set()))
+            typed_pub = bus.session.declare_publisher(bus.keys.bench("typed_ping"),
+                                                      congestion_control=zenoh.CongestionControl.BLOCK)
+            bus.session.declare_subscriber(bus.keys.bench("typed_pong"),
+                                           lambda s: (typed_unvalidated(s.payload.to_bytes()), got.set()))
             bus_pub = bus.publisher(bus.keys.bench("bus_ping"))
             bus.subscribe(bus.keys.bench("bus_pong"), Features, lambda m: got.set())
             time.sleep(0.5)
@@ -83,19 +106,23 @@ def measure(rounds: int) -> dict:
             for label, k in SIZES.items():
                 msg = features(k)
                 payload = msg.encode()
-                raw, plain, helper = [], [], []
+                raw, plain, typed, helper = [], [], [], []
                 for r in range(rounds + 100):
                     a = rtt(lambda: raw_pub.put(payload))
                     b = rtt(lambda: mp_pub.put(msgpack.packb(msgpack.unpackb(payload))))
-                    c = rtt(lambda: bus_pub.put(msg))
+                    c = rtt(lambda: typed_pub.put(encode_unvalidated(msg)))
+                    d = rtt(lambda: bus_pub.put(msg))
                     if r >= 100:  # warm-up
                         raw.append(a)
                         plain.append(b)
-                        helper.append(c)
+                        typed.append(c)
+                        helper.append(d)
                 results[label] = {"bytes": len(payload), "raw_ms": percentiles(raw, 1e3),
-                                  "raw_msgpack_ms": percentiles(plain, 1e3), "helper_ms": percentiles(helper, 1e3)}
+                                  "raw_msgpack_ms": percentiles(plain, 1e3),
+                                  "typed_unvalidated_ms": percentiles(typed, 1e3), "helper_ms": percentiles(helper, 1e3)}
             raw_pub.undeclare()
             mp_pub.undeclare()
+            typed_pub.undeclare()
         finally:
             child.stdin.close()
             child.wait(timeout=10)
@@ -125,12 +152,13 @@ def main() -> None:
     for label, r in results.items():
         r["helper_over_raw_p50"] = r["helper_ms"]["p50"] / r["raw_ms"]["p50"]
         r["helper_over_raw_msgpack_p50"] = r["helper_ms"]["p50"] / r["raw_msgpack_ms"]["p50"]
+        r["typed_unvalidated_over_raw_p50"] = r["typed_unvalidated_ms"]["p50"] / r["raw_ms"]["p50"]
         rows.append([label, r["bytes"], *(f"{r[k]['p50']:.3f} / {r[k]['p99']:.3f}"
-                                          for k in ("raw_ms", "raw_msgpack_ms", "helper_ms")),
-                     f"{(r['helper_over_raw_p50'] - 1) * 100:+.0f}%",
-                     f"{(r['helper_over_raw_msgpack_p50'] - 1) * 100:+.0f}%"])
-    print_table(["message", "bytes", "raw bytes p50/p99 ms", "raw+msgpack p50/p99 ms", "helper p50/p99 ms",
-                 "helper vs raw", "helper vs raw+msgpack"], rows)
+                                          for k in ("raw_ms", "raw_msgpack_ms", "typed_unvalidated_ms", "helper_ms")),
+                     *(f"{(r[k] - 1) * 100:+.0f}%" for k in ("typed_unvalidated_over_raw_p50", "helper_over_raw_p50",
+                                                             "helper_over_raw_msgpack_p50"))])
+    print_table(["message", "bytes", "raw bytes p50/p99 ms", "raw+msgpack p50/p99 ms", "typed, unvalidated p50/p99 ms",
+                 "helper p50/p99 ms", "typed vs raw", "helper vs raw", "helper vs raw+msgpack"], rows)
     rate = decode_rate()
     print(f"decoded Features messages per second (one process): {rate:,.0f}")
     write_results("bus", {"rounds": args.rounds, "round_trip": results, "decoded_per_s": rate,

@@ -225,7 +225,7 @@ class Bus:
         """Call ``callback(msg)`` on Zenoh's thread for every valid message on ``key``."""
 
         def on_sample(sample: zenoh.Sample) -> None:
-            msg = self.decode(str(sample.key_expr), msg_type, sample.payload.to_bytes())
+            msg = self.decode(key, msg_type, sample.payload.to_bytes())
             if msg is None:
                 return
             try:

@@ -56,7 +56,7 @@ def _default(obj: Any) -> Any:
         arr = obj if obj.flags.c_contiguous else obj.copy(order="C")
         descr = arr.dtype.str if arr.dtype.fields is None and arr.dtype.subdtype is None \
             else _descr_to_wire(npformat.dtype_to_descr(arr.dtype))
-        data = msgpack.packb([descr, list(arr.shape), arr.tobytes()], use_bin_type=True)
+        data = _packer(None).pack([descr, list(arr.shape), arr.tobytes()])
         return msgpack.ExtType(NDARRAY_EXT, data)
     if isinstance(obj, np.generic):
         return obj.item()
@@ -94,9 +94,15 @@ def _ext_hook(code: int, data: bytes) -> Any:
         raise CodecError(f"malformed array extension: {exc}") from exc
 
 
+def _packer(default: Any) -> msgpack.Packer:
+    # msgpack's default 256 KiB buffer costs more to allocate than packing a small message does;
+    # the buffer grows as needed for large ones
+    return msgpack.Packer(default=default, use_bin_type=True, buf_size=16 * 1024)
+
+
 def packb(obj: Any) -> bytes:
     try:
-        return msgpack.packb(obj, default=_default, use_bin_type=True)
+        return _packer(_default).pack(obj)
     except CodecError:
         raise
     except Exception as exc:

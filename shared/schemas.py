@@ -127,7 +127,7 @@ def _array_coercer(name: str, meta: Any) -> Any:
                 value = np.asarray(value)
             except Exception as exc:
                 raise SchemaError(f"{name}: not an array ({exc})") from exc
-        if value.dtype != dtype:
+        if value.dtype is not dtype and value.dtype != dtype:
             if value.dtype.kind not in "biuf" or (dtype.kind == "b" and value.dtype.kind != "b"):
                 raise SchemaError(f"{name}: dtype {value.dtype} cannot become {dtype}")
             value = value.astype(dtype)
@@ -138,11 +138,18 @@ def _array_coercer(name: str, meta: Any) -> Any:
                 raise SchemaError(f"{name}: shape {value.shape}, expected {shape}")
             if want.__class__ is str and dims.setdefault(want, size) != size:
                 raise SchemaError(f"{name}: dimension {want}={size} disagrees with {dims[want]}")
-        if check_finite and not np.isfinite(value).all():
+        if check_finite and not all_finite(value):
             raise SchemaError(f"{name}: contains non-finite values")
         return value
 
     return coerce
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()`` for a float array, cheaper on the common path: a finite sum proves
+    every entry finite (inf and nan propagate through a sum), so only a non-finite sum (a bad entry,
+    or float64 values so large that their sum overflows) needs the entry-by-entry look."""
+    return math.isfinite(a.sum(dtype=np.float64)) or bool(np.isfinite(a).all())
 
 
 def _scalar_coercer(name: str, hint: Any) -> Any:
@@ -352,8 +359,7 @@ class Features(Message):
     frame: int = 0
 
     def check(self) -> None:
-        bad = self.valid & ~np.isfinite(self.f)
-        if bad.any():
+        if not all_finite(self.f[self.valid]):
             raise SchemaError("Features: an entry marked valid is not finite")
 
 
