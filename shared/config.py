@@ -137,7 +137,7 @@ class CameraKeypointConfig(BaseModel):
 
     camera: str = "base"
     color_tol: int = Field(60, ge=1, le=255, description="max per-channel distance to a marker colour")
-    min_visible_frac: float = Field(0.2, gt=0, le=1, description="min visible fraction of a marker disc")
+    min_visible_frac: float = Field(0.35, gt=0, le=1, description="min visible fraction of a marker disc")
     max_fit_rms_m: float = Field(0.002, gt=0, description="max RMS residual of a marker's sphere fit")
     max_depth_m: float = Field(4.0, gt=0)
     head_no_roll_fallback: bool = Field(True, description="nose + one cheek: head pose without roll")

@@ -2,8 +2,8 @@
 
 `MotionPlanner.plan` returns a uniformly timed joint path (relative times) and how it was found;
 `build_world` turns the latest skeleton and the cubes on the table into the collision `World`;
-`sample` evaluates a committed (absolute-time) trajectory, which is how a preempting trajectory
-starts from where the running one will be (position and velocity). No Zenoh in here.
+`sample` evaluates a committed (absolute-time) trajectory on the curve robot_sim executes, which is
+how a preempting trajectory starts from where the running one will be (position and velocity). No Zenoh in here.
 """
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from services.planner.ompl_fallback import OmplResult, OmplWorker, smooth_path, 
 from services.planner.stomp import Stomp, StompConfig, StompResult, required_duration
 from shared.config import PlannerConfig
 from shared.schemas import HumanSkeleton
+from shared.trajectory import JointCurve
 
 
 @dataclass
@@ -118,12 +119,5 @@ def build_world(cfg: PlannerConfig, table_z: float, skeleton: HumanSkeleton | No
 
 
 def sample(times: np.ndarray, q: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """Position and velocity of a piecewise-linear timed trajectory at time t (held at the ends)."""
-    if t <= times[0] or len(times) == 1:
-        return q[0].copy(), np.zeros(q.shape[1])
-    if t >= times[-1]:
-        return q[-1].copy(), np.zeros(q.shape[1])
-    k = int(np.searchsorted(times, t, side="right")) - 1
-    dt = times[k + 1] - times[k]
-    v = (q[k + 1] - q[k]) / dt
-    return q[k] + v * (t - times[k]), v
+    """Position and velocity of a committed trajectory at time t, as robot_sim executes it."""
+    return JointCurve(times, q).eval(t)

@@ -8,9 +8,9 @@ for the joint servos at every physics step. Rules:
   limits (MAX_VELOCITY) times ``1 + VELOCITY_TOLERANCE``, a finite end time not in the past, and a
   start no farther than ``MAX_START_GAP`` rad from the current reference. A violation rejects it with
   the reason; the running motion is untouched.
-- The trajectory is a piecewise cubic Hermite curve through its waypoints (central-difference
-  velocities clipped to the limits, zero velocity at both ends); before ``times[0]`` it holds
-  ``q[0]``, after ``times[-1]`` it holds ``q[-1]``.
+- The trajectory runs as `shared.trajectory.JointCurve`, the piecewise cubic Hermite curve through
+  its waypoints that the planner predicts too (it starts at the speed its first waypoints imply and
+  ends at rest).
 - Preemption: a new trajectory takes over from the current reference. The difference in position
   and velocity between the old reference and the new curve at that instant decays to zero with a
   cubic Hermite offset over a blend time that keeps the offset's speed within half the joint limits,
@@ -27,6 +27,7 @@ import numpy as np
 
 from shared import arm
 from shared.schemas import Trajectory
+from shared.trajectory import JointCurve
 
 VELOCITY_TOLERANCE = 0.02
 MAX_START_GAP = 0.5  # rad
@@ -68,62 +69,12 @@ def validate(traj: Trajectory, t_now: float, q_ref: np.ndarray | None = None) ->
                 f"joint {arm.JOINT_NAMES[j]} speed {v[k, j]:.3f} rad/s between waypoints {k} and {k + 1} "
                 f"exceeds its limit {arm.MAX_VELOCITY[j]:.3f} rad/s")
     if q_ref is not None:
-        start = _Curve(times, q).eval(max(t_now, times[0]))[0]
+        start = JointCurve(times, q).eval(max(t_now, times[0]))[0]
         gap = float(np.max(np.abs(start - q_ref)))
         if gap > MAX_START_GAP:
             raise TrajectoryRejected(
                 f"starts {gap:.3f} rad from the current state (limit {MAX_START_GAP} rad): plan from the "
                 f"robot state")
-
-
-class _Curve:
-    """Piecewise cubic Hermite curve through waypoints; zero velocity at both ends."""
-
-    def __init__(self, times: np.ndarray, q: np.ndarray) -> None:
-        self.t = np.asarray(times, float)
-        self.q = np.asarray(q, float)
-        n = len(self.t)
-        v = np.zeros_like(self.q)
-        if n > 2:
-            v[1:-1] = (self.q[2:] - self.q[:-2]) / (self.t[2:] - self.t[:-2])[:, None]
-            v = np.clip(v, -arm.MAX_VELOCITY, arm.MAX_VELOCITY)
-            # keep a waypoint that is a local extremum at rest (no overshoot)
-            d0 = self.q[1:-1] - self.q[:-2]
-            d1 = self.q[2:] - self.q[1:-1]
-            v[1:-1][d0 * d1 <= 0] = 0.0
-        self.v = v
-        self._coef = None
-
-    @property
-    def t_end(self) -> float:
-        return float(self.t[-1])
-
-    def eval(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        q, v = self.eval_many(np.array([t]))
-        return q[0], v[0]
-
-    def eval_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Positions and velocities [len(ts), DOF]; holds the end points outside the time range."""
-        tt = self.t
-        if len(tt) == 1:
-            return np.repeat(self.q[:1], len(ts), 0), np.zeros((len(ts), arm.DOF))
-        if self._coef is None:
-            self._coef = self._coefficients()
-        c0, c1, c2, c3, inv_h = self._coef
-        # (np.minimum/np.maximum: np.clip's wrapper costs more than the maths on these tiny arrays)
-        k = np.minimum(np.maximum(np.searchsorted(tt, ts, side="right") - 1, 0), len(tt) - 2)
-        s = np.minimum(np.maximum((ts - tt[k]) * inv_h[k], 0.0), 1.0)[:, None]
-        a0, a1, a2, a3 = c0[k], c1[k], c2[k], c3[k]
-        pos = a0 + s * (a1 + s * (a2 + s * a3))
-        vel = (a1 + s * (2 * a2 + 3 * s * a3)) * inv_h[k][:, None]
-        return pos, vel
-
-    def _coefficients(self):
-        """Per-segment cubic coefficients in the normalised segment time s in [0, 1]."""
-        h = np.diff(self.t)[:, None]
-        p0, p1 = self.q[:-1], self.q[1:]
-        m0, m1 = self.v[:-1] * h, self.v[1:] * h
-        return (p0, m0, 3 * (p1 - p0) - 2 * m0 - m1, 2 * (p0 - p1) + m0 + m1, 1.0 / h[:, 0])
 
 
 @dataclass
@@ -174,7 +125,7 @@ class Executor:
 
     def reset(self, q0: np.ndarray, t: float = 0.0) -> None:
         self._hold = np.asarray(q0, float).copy()
-        self._curve: _Curve | None = None
+        self._curve: JointCurve | None = None
         self._blend: _Blend | None = None
         self._decel: _Decel | None = None
         self._grip_times = np.zeros(0)
@@ -206,7 +157,7 @@ class Executor:
             self.rejected += 1
             self.last_rejection = f"{traj.id}: {exc}"
             raise
-        curve = _Curve(traj.times, traj.q)
+        curve = JointCurve(traj.times, traj.q)
         q_new, v_new = curve.eval(t)
         e0, ev0 = q_now - q_new, v_now - v_new
         self._blend = _Blend(t, blend_duration(e0, ev0), e0, ev0) if (np.abs(e0).max() > 1e-9 or np.abs(ev0).max() > 1e-9) else None

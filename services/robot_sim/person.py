@@ -44,6 +44,7 @@ FORWARD = np.array([-1.0, 0.0, 0.0])
 UP = np.array([0.0, 0.0, 1.0])
 RIGHT = np.array([0.0, 1.0, 0.0])  # the person's right (they face -x)
 HIP_BELOW_TABLE = 0.20
+REST_PALM_BEYOND_GRID = 0.19  # m: the resting palm's least distance beyond the grid's far edge
 SPINE = 0.50  # hip to the shoulder line
 NECK = 0.24  # shoulder line to the head centre
 SHOULDER_HALF_WIDTH = 0.18
@@ -216,8 +217,12 @@ class Person:
         self.hip = np.array([layout.seat_x + s.seat_dx, grid.y_center + s.seat_dy,
                              layout.table_z - HIP_BELOW_TABLE])
         self.palm_z_place = layout.table_z + markers.CUBE_SIZE / 2 + 0.0005 - CUBE_IN_HAND[2]
-        # hands rest on the table >= 5 cm beyond the grid's far edge, so they never cover a cell
-        self.rest_palm = np.array([self.hip[0] - 0.19, self.hip[1] + self.sign * 0.16, self.palm_z_place + 0.01])
+        # the placing hand rests close to the body, its fingers (which point towards the grid) well
+        # beyond the far edge: nearer, the robot's gripper could not reach the far row's cells with
+        # its safety margin around the hand (a person sitting close tucks the hand in further)
+        far_edge = grid.x0 + grid.n * grid.cell
+        self.rest_palm = np.array([max(self.hip[0] - 0.13, far_edge + REST_PALM_BEYOND_GRID),
+                                   self.hip[1] + self.sign * 0.16, self.palm_z_place + 0.01])
         self.idle_palm = np.array([self.hip[0] - 0.17, self.hip[1] - self.sign * 0.16, self.palm_z_place])
         self.rest_gaze = np.array([self.hip[0] - 0.45, self.hip[1], layout.table_z])
         self.plan_: PlacementPlan | None = None

@@ -83,17 +83,20 @@ def test_a_checkpoint_for_another_grid_is_refused(small_checkpoint):
         IntentPredictor(Settings(grid={"cell": 0.1}), ckpt)
 
 
-@pytest.mark.parametrize("participant", [0, 3, 5, 8])
-def test_a_long_rest_keeps_resetting_the_state_so_the_map_never_grows_confident_about_nothing(participant):
+def test_a_long_rest_keeps_resetting_the_state_so_the_map_never_grows_confident_about_nothing():
     settings = Settings()
-    with_rule = IntentPredictor(settings)  # the shipped checkpoint
-    without = IntentPredictor(Settings(intent={"rest_window_s": 1e6}))
-    rest = frames_at_rest(settings, participant, seconds=20.0)
-    p_hat = [with_rule.step(m).p_hat for m in rest]
-    assert with_rule.rest_resets >= 10  # about one per rest window
-    assert max(p_hat) < settings.planner.gamma
-    # what the rule prevents: a drifting hidden state over a long rest (seen for these participants)
-    assert max(without.step(m).p_hat for m in rest) > settings.planner.gamma
+    confident_without_rule = []
+    for participant in range(10):
+        with_rule = IntentPredictor(settings)  # the shipped checkpoint
+        without = IntentPredictor(Settings(intent={"rest_window_s": 1e6}))
+        rest = frames_at_rest(settings, participant, seconds=20.0)
+        p_hat = [with_rule.step(m).p_hat for m in rest]
+        assert with_rule.rest_resets >= 10, participant  # about one per rest window
+        assert max(p_hat) < settings.planner.gamma, participant
+        if max(without.step(m).p_hat for m in rest) > settings.planner.gamma:
+            confident_without_rule.append(participant)
+    # what the rule prevents: over a long rest the hidden state drifts until the robot would move
+    assert len(confident_without_rule) >= 3, confident_without_rule
 
 
 def test_a_reach_is_never_mistaken_for_rest(small_checkpoint):
