@@ -2,7 +2,7 @@
 
 1. start the stack under supervisord and wait until every service is healthy;
 2. run a preemptive and then a reactive trial with the same participant and slots (POST /trials);
-3. print the per-placement times and the metrics by mode side by side (GET /metrics);
+3. print the per-placement times and this run's metrics by mode side by side (GET /metrics);
 4. stop everything.
 """
 from __future__ import annotations
@@ -61,7 +61,8 @@ def run_demo(stack: Stack, slots: int = 5, participant_seed: int = 1, seed: int 
                       f"{_fmt(p['start_to_grab']) + ' / ' + _fmt(q['start_to_grab']):<24} "
                       f"{_fmt(p['idle_time']) + ' / ' + _fmt(q['idle_time']):<18} "
                       f"{_fmt(p['pred_err_cells'], ' cells')}")
-            metrics = client.get("/metrics").json()
+            # this run's two trials only: the database keeps every earlier trial too
+            metrics = client.get("/metrics", params={"trial": [t["id"] for t in trials.values()]}).json()
             print()
             print(f"{'metric (mean)':<22} {'preemptive':>12} {'reactive':>12} {'improvement':>12}")
             for key in ("response_time", "start_to_grab", "idle_time"):

@@ -6,7 +6,7 @@
 | GET /trials | every trial with its status |
 | GET /trials/{id} | one trial: status, per-placement metrics, events |
 | POST /trials/{id}/abort | stop a running trial (the robot is stopped) |
-| GET /metrics | by mode: means, medians, improvements, prediction errors, paired tests |
+| GET /metrics | by mode: means, medians, improvements, prediction errors, paired tests; `?trial=5&trial=6` over those trials only |
 | GET /export.csv | every placement with its metrics, as CSV |
 | GET /health | each service's liveliness, heartbeat age and counters |
 
@@ -20,7 +20,7 @@ import secrets
 import threading
 from typing import Any, Callable, Literal
 
-from fastapi import Depends, FastAPI, Header, HTTPException, Response, status
+from fastapi import Depends, FastAPI, Header, HTTPException, Query, Response, status
 from pydantic import BaseModel, Field, field_validator
 
 from services.control.metrics import summarize
@@ -110,9 +110,16 @@ def create_app(settings: Settings, store: Store, runner: TrialRunner,
         return {"id": trial_id, "abort": "requested"}
 
     @app.get("/metrics")
-    def metrics() -> dict[str, Any]:
+    def metrics(trial: list[int] | None = Query(None, description="only these trials (repeat the parameter)")
+                ) -> dict[str, Any]:
+        if trial:
+            missing = sorted(set(trial) - {t["id"] for t in store.trials()})
+            if missing:
+                raise HTTPException(404, f"no trial {', '.join(map(str, missing))}")
         rows = []
         for p in store.placements():
+            if trial and p["trial_id"] not in trial:
+                continue
             spec = p.pop("spec")
             rows.append({**p, "participant_seed": json.loads(spec).get("participant_seed")})
         return summarize(rows)

@@ -131,6 +131,11 @@ def test_preemptive_starts_moving_earlier_than_reactive_and_metrics_survive_a_re
     assert metrics["by_mode"]["reactive"]["placements"] == 3
     assert metrics["improvement_percent"]["response_time"] > 0
     assert "reactive" in api.get("/export.csv").text
+    only_pre = api.get("/metrics", params={"trial": [pre_id]}).json()
+    assert only_pre["by_mode"]["preemptive"]["placements"] == 3
+    assert only_pre["by_mode"]["reactive"]["placements"] == 0
+    unknown = api.get("/metrics", params={"trial": [pre_id, 9999]})
+    assert unknown.status_code == 404 and "9999" in unknown.json()["detail"]
 
 
 def test_killing_the_planner_mid_trial_stops_the_arm_and_fails_the_trial_then_recovers(api, stack):
