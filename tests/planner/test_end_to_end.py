@@ -25,7 +25,7 @@ NO_IRREGULARITIES = {"hesitate": False, "change": False, "distract": False}
 
 
 def run_placement(mode: str, cell=(2, 3), participant_seed=7, seed=42, horizon=9.0, reset_then_cell=None,
-                  tell_planner=True, then_cell=None):
+                  tell_planner=True, then_cell=None, guess_cell=None):
     """One placement; with ``reset_then_cell`` the simulator is reset (keeping its clock, as the
     control service does at a trial start) half-way through the first predictive motion and the
     person then places a cube in that cell. With ``then_cell`` a second placement follows once the
@@ -33,7 +33,8 @@ def run_placement(mode: str, cell=(2, 3), participant_seed=7, seed=42, horizon=9
     confident about the first cell (an intent model's stale hidden state while the person rests).
     Returns (plan, first time of each event, rejections, trajectories sent, the reset's sim time or
     None, the manager's counters); with ``then_cell`` the events are the second placement's and
-    ``events["first"]`` holds the first one's."""
+    ``events["first"]`` holds the first one's. With ``guess_cell`` the heatmap names that cell
+    instead of the true one (a wrong prediction the definitive action has to correct)."""
     settings = Settings(planner={"mode": mode, "ompl_process": False}, sim={"cameras": False})
     sim = sim_module.Simulator(settings, cameras=False)
     try:
@@ -70,7 +71,7 @@ def run_placement(mode: str, cell=(2, 3), participant_seed=7, seed=42, horizon=9
                 manager.on_skeleton(sk)
                 guess, p_hat = None, 0.0
                 if sk.t >= plan.t_start:
-                    guess = cell
+                    guess = cell if guess_cell is None else tuple(guess_cell)
                     p_hat = 0.9 * float(np.clip((sk.t - plan.t_start) / (plan.t_release - plan.t_start), 0, 1))
                 elif then_cell is not None and ("grasp" in events or first_events is not None):
                     guess, p_hat = (tuple(first_cell) if first_events is not None else cell), 0.9  # stale
@@ -125,6 +126,18 @@ def test_the_preemptive_planner_picks_up_a_cube_placed_by_the_simulated_person()
     assert sent[0].kind == "predictive"
     assert [t.kind for t in sent if t.kind != "predictive"][:2] == ["definitive", "return"]
     assert events["returned_ready"] > events["grasp"]
+
+
+@pytest.mark.slow
+def test_a_wrong_prediction_corrected_mid_motion_still_grasps_at_the_first_attempt():
+    # the definitive action preempts the predictive traversal while the arm moves fast
+    plan, events, rejected, sent, _, counters = run_placement("preemptive", cell=(3, 8), guess_cell=(3, 4),
+                                                              participant_seed=1)
+    assert sent[0].kind == "predictive" and sent[0].goal_cell == [3, 4]
+    assert rejected == [] and "reconciled" not in counters, counters  # the arm stayed on every plan
+    assert "grasp" in events and events["returned_ready"] > events["grasp"]
+    picks = [t for t in sent if t.kind == "definitive" and "grasp" in t.stage]
+    assert len(picks) == 1, [t.stage for t in sent]
 
 
 @pytest.mark.slow

@@ -7,6 +7,7 @@ import pytest
 from services.robot_sim.executor import Executor, TrajectoryRejected, joint_move, validate
 from shared import arm
 from shared.schemas import Trajectory
+from shared.trajectory import JointCurve
 
 from .conftest import run_alive
 
@@ -78,6 +79,25 @@ def test_preempting_a_moving_trajectory_keeps_reference_position_and_velocity_co
     acc = np.abs(np.diff(vs, axis=0)) / 0.002
     assert acc.max() < 40.0, f"velocity jumps: max accel {acc.max():.1f} rad/s^2"
     assert np.all(np.abs(vs) <= arm.MAX_VELOCITY * 1.05)
+
+
+def test_a_trajectory_that_continues_the_running_motion_takes_over_without_a_detour():
+    """What a planner sends when it preempts: the state at the switch, then waypoints that carry on
+    (here: the rest of the running move). The reference must stay on them, not wander off in a long
+    velocity blend."""
+    ex = Executor(arm.READY_Q)
+    first = joint_move(arm.READY_Q, TARGET_A, 0.0, speed=0.6, traj_id="a")
+    ex.submit(first, 0.0)
+    t_pre = 0.5 * first.times[-1]
+    q_pre, v_pre = ex.reference(t_pre)
+    assert np.abs(v_pre).max() > 0.3
+    keep = first.times > t_pre
+    times = np.concatenate([[t_pre], first.times[keep]])
+    q = np.concatenate([q_pre[None], first.q[keep]])
+    ex.submit(Trajectory(t=t_pre, id="b", kind="definitive", times=times, q=q, gripper=np.ones(len(times))), t_pre)
+    ts, qs, _ = _reference_profile(ex, t_pre, times[-1])
+    detour = np.abs(qs - JointCurve(times, q).eval_many(ts)[0]).max()
+    assert detour < 0.01, f"the reference strays {detour:.3f} rad from the continuing trajectory"
 
 
 def test_preempting_in_physics_keeps_measured_joint_motion_continuous(sim):
