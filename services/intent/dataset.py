@@ -36,7 +36,6 @@ from tqdm import tqdm
 
 from services.intent.data import PlacementSet
 from shared.config import Settings
-from shared.schemas import HumanSkeleton
 
 GENERATOR_VERSION = 2
 #: the code a recorded trajectory depends on; a cached dataset recorded with other code is re-recorded
@@ -69,12 +68,6 @@ DATASETS = {
 }
 
 
-def _skeleton(pose: Any, t: float, side: str, placement_id: int) -> HumanSkeleton:
-    return HumanSkeleton(t=t, palm=pose.palm, elbow=pose.elbow, shoulder=pose.shoulder, head_pos=pose.head_pos,
-                         head_quat=pose.head_quat, holding=bool(pose.holding), side=side,
-                         placement_id=placement_id)
-
-
 def record_placement(settings: Settings, participant_seed: int, placement_seed: int, cell: tuple[int, int],
                      sensing_seed: int, t_request: float = 10.0, warmup_s: float = 0.5,
                      tail_s: float = 0.4, perception: Any = None) -> dict[str, Any]:
@@ -95,7 +88,8 @@ def record_placement(settings: Settings, participant_seed: int, placement_seed: 
     k_end = int(np.floor((plan.t_release + tail_s) / dt))
     for k in range(k0, k_end + 1):
         t = k * dt
-        sk = _skeleton(person.pose(t), t, person.style.side, placement_id if t >= t_request - 1e-9 else placement_id - 1)
+        sk = person.pose(t).skeleton(t, person.style.side,
+                                     placement_id if t >= t_request - 1e-9 else placement_id - 1)
         feat = perception.on_skeleton(sk)
         if feat is None:
             continue  # a lost frame: perception publishes nothing for it

@@ -37,6 +37,7 @@ import numpy as np
 
 from shared import markers
 from shared.config import GridConfig
+from shared.schemas import HumanSkeleton
 
 from .world import CUBE_IN_HAND, FOREARM, UPPER_ARM, Layout
 
@@ -194,6 +195,12 @@ class PersonPose:
     rest_palm: np.ndarray
     gaze_point: np.ndarray
     phase: str  # "rest" | "reach" | "place" | "withdraw"
+
+    def skeleton(self, t: float, side: str, placement_id: int | None = None) -> HumanSkeleton:
+        """The `sim/human/skeleton` message of this pose at sim time t."""
+        return HumanSkeleton(t=t, palm=self.palm, elbow=self.elbow, shoulder=self.shoulder, head_pos=self.head_pos,
+                             head_quat=self.head_quat, holding=bool(self.holding), side=side,
+                             placement_id=placement_id)
 
 
 def _yaw_pitch_quat(yaw: float, pitch: float) -> np.ndarray:

@@ -299,9 +299,7 @@ class Simulator:
         return self.person.pose(self.t)
 
     def _skeleton_msg(self, pose: PersonPose, t: float) -> HumanSkeleton:
-        return HumanSkeleton(t=t, palm=pose.palm, elbow=pose.elbow, shoulder=pose.shoulder,
-                             head_pos=pose.head_pos, head_quat=pose.head_quat, holding=pose.holding,
-                             side=self.person.style.side, placement_id=self.placement_id)
+        return pose.skeleton(t, self.person.style.side, self.placement_id)
 
     def cube_pos(self, c: int) -> np.ndarray:
         a = self.ids.cube_qpos[c]

@@ -111,7 +111,6 @@ def test_a_reach_is_never_mistaken_for_rest(small_checkpoint):
 
 def frames_at_rest(settings, participant, seconds):
     """Feature frames of a simulated participant resting at the table, through truth-mode perception."""
-    from services.intent.dataset import _skeleton
     from services.perception.pipeline import PerceptionCore
     from services.robot_sim.person import Person
     from services.robot_sim.world import layout_for
@@ -119,6 +118,6 @@ def frames_at_rest(settings, participant, seconds):
     person = Person(settings.grid, layout_for(settings), participant_seed=participant)
     perception = PerceptionCore(settings)
     perception.reset(seed=participant)
-    frames = (perception.on_skeleton(_skeleton(person.pose(k / 30.0), k / 30.0, person.style.side, 1))
+    frames = (perception.on_skeleton(person.pose(k / 30.0).skeleton(k / 30.0, person.style.side, 1))
               for k in range(int(seconds * 30)))
     return [f for f in frames if f is not None]

@@ -13,7 +13,6 @@ from services.planner.motion import build_world
 from services.robot_sim.person import Person
 from services.robot_sim.world import layout_for
 from shared.config import Settings
-from shared.schemas import HumanSkeleton
 
 
 @pytest.mark.parametrize("participants", [range(0, 100), range(100, 200)], ids=["0-99", "100-199"])
@@ -26,9 +25,7 @@ def test_every_cell_can_be_grasped_beside_any_resting_participant(participants):
         person = Person(grid, layout_for(settings), participant_seed=seed)
         pose = person.pose(0.0)
         assert person.phase(0.0) == "rest"
-        skeleton = HumanSkeleton(t=0.0, palm=pose.palm, elbow=pose.elbow, shoulder=pose.shoulder,
-                                 head_pos=pose.head_pos, head_quat=pose.head_quat, holding=False,
-                                 side=person.style.side)
+        skeleton = pose.skeleton(0.0, person.style.side)
         # as the planner builds it for the grasp stages: the person, the table, no cube
         world = build_world(settings.planner, grid.table_z, skeleton, None)
         world.table_margin = -VALID_CLEARANCE
