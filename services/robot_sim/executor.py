@@ -40,8 +40,8 @@ class TrajectoryRejected(ValueError):
     """A trajectory that breaks a limit; the message says which and where."""
 
 
-def validate(traj: Trajectory, t_now: float, q_ref: np.ndarray | None = None) -> None:
-    """Raise `TrajectoryRejected` with the reason when ``traj`` must not run."""
+def validate(traj: Trajectory, t_now: float, q_ref: np.ndarray | None = None) -> JointCurve:
+    """The curve ``traj`` runs as; `TrajectoryRejected` with the reason when it must not run."""
     q = np.asarray(traj.q, float)
     times = np.asarray(traj.times, float)
     if q.ndim != 2 or q.shape[1] != arm.DOF or q.shape[0] != times.shape[0] or q.shape[0] < 1:
@@ -68,13 +68,15 @@ def validate(traj: Trajectory, t_now: float, q_ref: np.ndarray | None = None) ->
             raise TrajectoryRejected(
                 f"joint {arm.JOINT_NAMES[j]} speed {v[k, j]:.3f} rad/s between waypoints {k} and {k + 1} "
                 f"exceeds its limit {arm.MAX_VELOCITY[j]:.3f} rad/s")
+    curve = JointCurve(times, q)
     if q_ref is not None:
-        start = JointCurve(times, q).eval(max(t_now, times[0]))[0]
+        start = curve.eval(max(t_now, times[0]))[0]
         gap = float(np.max(np.abs(start - q_ref)))
         if gap > MAX_START_GAP:
             raise TrajectoryRejected(
                 f"starts {gap:.3f} rad from the current state (limit {MAX_START_GAP} rad): plan from the "
                 f"robot state")
+    return curve
 
 
 @dataclass
@@ -152,12 +154,11 @@ class Executor:
             return
         q_now, v_now = self.reference(t)
         try:
-            validate(traj, t, q_now)
+            curve = validate(traj, t, q_now)
         except TrajectoryRejected as exc:
             self.rejected += 1
             self.last_rejection = f"{traj.id}: {exc}"
             raise
-        curve = JointCurve(traj.times, traj.q)
         q_new, v_new = curve.eval(t)
         e0, ev0 = q_now - q_new, v_now - v_new
         self._blend = _Blend(t, blend_duration(e0, ev0), e0, ev0) if (np.abs(e0).max() > 1e-9 or np.abs(ev0).max() > 1e-9) else None
