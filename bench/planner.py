@@ -25,7 +25,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from services.planner.collision import World, human_obstacles
-from services.planner.kinematics import build_goal_cache, tcp_pose
+from services.planner.kinematics import GoalCache, build_goal_cache, tcp_pose
 from services.planner.ompl_fallback import resample_arclength, smooth_path, solve_rrtconnect
 from services.planner.stomp import Stomp, StompConfig, required_duration
 from shared.config import GridConfig
@@ -41,10 +41,16 @@ def scene() -> World:
     return World(table_z=0.0).with_obstacles(*human_obstacles(skel, 0.03))
 
 
-def queries(world: World, n: int, seed: int):
-    cache = build_goal_cache(GridConfig(), 0.20, 0.05)
-    q = cache.q["traverse"]
-    cells = [(i, j) for i in range(q.shape[0]) for j in range(q.shape[1]) if world.is_valid(q[i, j])]
+def free_traversal_cells(goals: GoalCache, world: World) -> list[tuple[int, int]]:
+    """The cells whose traversal pose is collision-free in ``world``."""
+    q = goals.q["traverse"]
+    return [(i, j) for i in range(q.shape[0]) for j in range(q.shape[1]) if world.is_valid(q[i, j])]
+
+
+def traversal_queries(goals: GoalCache, world: World, n: int, seed: int):
+    """``n`` random (cell a, cell b, q_a, q_b) traversals between distinct free cells."""
+    q = goals.q["traverse"]
+    cells = free_traversal_cells(goals, world)
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
@@ -125,7 +131,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--ompl-time", type=float, default=1.0)
     args = ap.parse_args(argv)
     world = scene()
-    qs = queries(world, args.queries, args.seed)
+    qs = traversal_queries(build_goal_cache(GridConfig(), 0.20, 0.05), world, args.queries, args.seed)
     cfg = StompConfig()
     stomp = Stomp(cfg, seed=args.seed)
     rows: dict[str, list[dict]] = {"stomp": [], "ompl": [], "ompl+smooth": []}

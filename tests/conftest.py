@@ -49,6 +49,17 @@ def stop_process(proc: subprocess.Popen, timeout: float = 5.0) -> None:
             proc.wait(timeout=timeout)
 
 
+@contextlib.contextmanager
+def service_process(name: str, router: str, stdout=None, **env: str):
+    """``python -m services.<name>`` joined to the test router (``env``: extra variables), stopped on exit."""
+    proc = subprocess.Popen([sys.executable, "-m", f"services.{name}"], cwd=ROOT, env=service_env(router, **env),
+                            stdout=stdout, stderr=subprocess.PIPE)
+    try:
+        yield proc
+    finally:
+        stop_process(proc)
+
+
 @pytest.fixture
 def router_endpoint():
     """A real Zenoh router process (`handover router`) on a free loopback port."""

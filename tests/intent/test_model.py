@@ -19,31 +19,32 @@ def test_decoder_produces_an_n_by_m_map_of_probabilities(n, m):
     assert (maps > 0).all() and (maps < 1).all()
 
 
-@pytest.mark.parametrize("n,m", [(5, 10), (10, 20)])
-def test_incremental_gru_inference_equals_whole_sequence_inference(n, m):
-    torch.manual_seed(1)
-    model = IntentGRU(input_size=20, n=n, m=m, layers=2).eval()
-    x = torch.randn(1, 40, 20)
+def _whole_and_stepped(model, x):
+    """The maps of a whole-sequence pass, and those of one `step` per frame carrying the state."""
     with torch.no_grad():
         whole, _ = model(x)
         state, steps = None, []
         for t in range(x.shape[1]):
             p, state = model.step(x[:, t], state)
             steps.append(p)
-    torch.testing.assert_close(torch.stack(steps, 1), whole, atol=1e-6, rtol=1e-5)
+    return whole, torch.stack(steps, 1)
+
+
+@pytest.mark.parametrize("n,m", [(5, 10), (10, 20)])
+def test_incremental_gru_inference_equals_whole_sequence_inference(n, m):
+    torch.manual_seed(1)
+    model = IntentGRU(input_size=20, n=n, m=m, layers=2).eval()
+    x = torch.randn(1, 40, 20)
+    whole, stepped = _whole_and_stepped(model, x)
+    torch.testing.assert_close(stepped, whole, atol=1e-6, rtol=1e-5)
 
 
 def test_incremental_transformer_inference_equals_whole_sequence_inference_also_past_its_window():
     torch.manual_seed(2)
     model = CausalTransformer(input_size=10, n=5, m=10, max_len=16).eval()
     x = torch.randn(1, 24, 10)
-    with torch.no_grad():
-        whole, _ = model(x)
-        state, steps = None, []
-        for t in range(x.shape[1]):
-            p, state = model.step(x[:, t], state)
-            steps.append(p)
-    torch.testing.assert_close(torch.stack(steps, 1), whole, atol=1e-5, rtol=1e-4)
+    whole, stepped = _whole_and_stepped(model, x)
+    torch.testing.assert_close(stepped, whole, atol=1e-5, rtol=1e-4)
 
 
 def test_normaliser_standardises_valid_entries_and_zeroes_invalid_or_nan_ones():

@@ -1,6 +1,4 @@
 """The intent service publishes one heatmap per feature frame over Zenoh and survives malformed input."""
-import subprocess
-import sys
 import threading
 import time
 
@@ -13,7 +11,7 @@ from shared.codec import packb
 from shared.schemas import Features, Heatmap
 from shared.service import run_service
 
-from tests.conftest import ROOT, service_env, stop_process, wait_reply
+from tests.conftest import service_process, wait_reply
 
 
 def wait_status(bus, timeout=20.0):
@@ -73,18 +71,13 @@ def test_every_feature_frame_gets_one_heatmap_stamped_with_its_t_despite_malform
 
 def test_the_service_process_starts_and_stops_on_sigterm(router_endpoint, settings, small_checkpoint):
     _, path, _ = small_checkpoint
-    proc = subprocess.Popen([sys.executable, "-m", "services.intent"], cwd=ROOT,
-                            env=service_env(router_endpoint, HANDOVER_INTENT__CHECKPOINT=str(path)),
-                            stderr=subprocess.PIPE)
-    try:
+    with service_process("intent", router_endpoint, HANDOVER_INTENT__CHECKPOINT=str(path)) as proc:
         with Bus(settings, "test") as bus:
             status = wait_status(bus, timeout=30)
             assert status.ok and status.data["placeholder"] is False
             assert status.data["grid"] == [5, 10]
         proc.terminate()
         assert proc.wait(timeout=10) == 0
-    finally:
-        stop_process(proc)
 
 
 def test_with_default_settings_the_service_uses_the_shipped_checkpoint(settings):

@@ -9,6 +9,7 @@ import pytest
 from services.planner.motion import sample
 from shared import arm
 from shared.schemas import RobotState, TrialEvent
+from tests.planner.conftest import reaching_person
 from tests.planner.test_policy import detection, heatmap, make_manager, trajectories
 
 
@@ -141,14 +142,20 @@ def test_a_dropped_return_is_planned_again_and_still_takes_the_cube_to_the_bin(g
     np.testing.assert_allclose(again.q[-1], arm.READY_Q)
 
 
-def test_the_planners_own_hold_is_not_mistaken_for_an_unexpected_stop(goals):
+def _held_on_the_way(goals):
+    """A predictive motion towards (2, 5), then the person's arm across its path: the planner holds.
+    Returns the manager, the predictive trajectory, the hold and the time of the hold."""
     m, s = make_manager(goals)
     (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (2, 5), 0.6)))
     t_check = pred.times[0] + 0.3 * (pred.times[-1] - pred.times[0])
-    from tests.planner.conftest import reaching_person
     x, y = s.grid.cell_center(2, 5)
     m.on_skeleton(reaching_person(palm=(x, y, 0.12), elbow=(x + 0.25, y, 0.15)))
     (hold,) = trajectories(m.tick(t_check))
+    return m, pred, hold, t_check
+
+
+def test_the_planners_own_hold_is_not_mistaken_for_an_unexpected_stop(goals):
+    m, pred, hold, t_check = _held_on_the_way(goals)
     assert hold.kind == "stop"
     q_hold = hold.q[0]
     m.on_robot_state(RobotState(t=t_check + 0.2, q=q_hold, dq=np.zeros(7), stopped_reason=f"stop trajectory {hold.id}"))
@@ -157,13 +164,7 @@ def test_the_planners_own_hold_is_not_mistaken_for_an_unexpected_stop(goals):
 
 
 def test_after_a_hold_the_motion_resumes_from_where_the_arm_came_to_rest(goals):
-    m, s = make_manager(goals)
-    (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (2, 5), 0.6)))
-    t_check = pred.times[0] + 0.3 * (pred.times[-1] - pred.times[0])
-    from tests.planner.conftest import reaching_person
-    x, y = s.grid.cell_center(2, 5)
-    m.on_skeleton(reaching_person(palm=(x, y, 0.12), elbow=(x + 0.25, y, 0.15)))
-    (hold,) = trajectories(m.tick(t_check))
+    m, pred, hold, t_check = _held_on_the_way(goals)
     # the executor decelerates to rest, a little beyond the pose the hold names
     _, v = sample(pred.times, pred.q, hold.times[0])
     q_rest = hold.q[0] + 0.1 * v / np.abs(v).max()

@@ -3,8 +3,6 @@ the simulator's rejections and resets."""
 from __future__ import annotations
 
 import queue
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -14,7 +12,7 @@ from shared import arm
 from shared.bus import Bus
 from shared.schemas import (Heatmap, ModeRequest, ObjectDetection, PlannerStatus, Reply, RobotState, StatusRequest,
                             Trajectory, TrialEvent)
-from tests.conftest import ROOT, service_env, stop_process, wait_reply
+from tests.conftest import service_process, wait_reply
 
 
 def _heatmap(t, cell, p_hat):
@@ -42,9 +40,7 @@ def _wait_for_service(bus: Bus, timeout=30.0) -> None:
 
 @pytest.mark.slow
 def test_the_service_plans_from_bus_messages_and_answers_mode_requests(settings, router_endpoint):
-    proc = subprocess.Popen([sys.executable, "-m", "services.planner"], cwd=ROOT,
-                            env=service_env(router_endpoint), stderr=subprocess.PIPE, text=True)
-    try:
+    with service_process("planner", router_endpoint) as proc:
         with Bus(settings, "test") as bus:
             trajs = bus.subscribe_queue(bus.keys.trajectory, Trajectory)
             statuses = bus.subscribe_queue(bus.keys.planner_status, PlannerStatus)
@@ -79,16 +75,12 @@ def test_the_service_plans_from_bus_messages_and_answers_mode_requests(settings,
             alive = _next(statuses, lambda m: m.note == "running" and m.trajectory_id == defi.id, timeout=3.0)
             assert alive is not None and alive.t == 2.2
         assert proc.poll() is None  # still running after the bad input
-    finally:
-        stop_process(proc)
     assert proc.returncode == 0
 
 
 @pytest.mark.slow
 def test_the_service_drops_a_rejected_trajectory_and_all_action_state_on_a_sim_reset(settings, router_endpoint):
-    proc = subprocess.Popen([sys.executable, "-m", "services.planner"], cwd=ROOT,
-                            env=service_env(router_endpoint), stderr=subprocess.PIPE, text=True)
-    try:
+    with service_process("planner", router_endpoint) as proc:
         with Bus(settings, "test") as bus:
             trajs = bus.subscribe_queue(bus.keys.trajectory, Trajectory)
             statuses = bus.subscribe_queue(bus.keys.planner_status, PlannerStatus)
@@ -113,6 +105,4 @@ def test_the_service_drops_a_rejected_trajectory_and_all_action_state_on_a_sim_r
             reply = bus.request(bus.keys.status("planner"), StatusRequest(t=0.0), timeout=5.0)
             assert reply.ok and reply.data["action"] is None
             assert reply.data["policy_counters"]["rejected"] == 1 and reply.data["policy_counters"]["sim_resets"] == 1
-    finally:
-        stop_process(proc)
     assert proc.returncode == 0

@@ -3,31 +3,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from bench.planner import free_traversal_cells, traversal_queries
 from services.planner.collision import World, human_obstacles
 from services.planner.stomp import Stomp, StompConfig, quintic_seed
 from shared import arm
 from tests.planner.conftest import reaching_person
 
 
-def _traversal_queries(goals, world, n=100, seed=0):
-    q = goals.q["traverse"]
-    cells = [(i, j) for i in range(q.shape[0]) for j in range(q.shape[1]) if world.is_valid(q[i, j])]
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n):
-        a, b = rng.choice(len(cells), 2, replace=False)
-        out.append((q[cells[a]], q[cells[b]]))
-    return out, len(cells)
-
-
 def test_stomp_solves_100_random_traversals_around_a_persons_arm(goals):
     world = World(table_z=0.0).with_obstacles(*human_obstacles(reaching_person(), 0.03))
-    queries, free_cells = _traversal_queries(goals, world)
-    assert free_cells < 50  # the arm really blocks some cells' traversal poses
+    assert len(free_traversal_cells(goals, world)) < 50  # the arm really blocks some cells' traversal poses
     stomp = Stomp(StompConfig(time_budget_s=None), seed=1)
     seeds_in_collision = 0
     vmax = arm.MAX_VELOCITY * (1 + 1e-9)
-    for q0, qg in queries:
+    for _, _, q0, qg in traversal_queries(goals, world, n=100, seed=0):
         seed = quintic_seed(q0, qg, 32, 1.0)
         seeds_in_collision += not world.path_valid(seed)
         res = stomp.solve(world, q0, qg)

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import subprocess
-import sys
 import time
 
 import numpy as np
@@ -13,18 +12,13 @@ from shared import arm
 from shared.bus import Bus
 from shared.schemas import (HumanSkeleton, PlacementRequest, ResetRequest, RobotState, StopRequest,
                             TrialEvent)
-from tests.conftest import ROOT, service_env, stop_process, wait_reply
+from tests.conftest import service_process, wait_reply
 
 
 @pytest.fixture
 def sim_process(router_endpoint):
-    env = service_env(router_endpoint, HANDOVER_SIM__CAMERAS="false")
-    proc = subprocess.Popen([sys.executable, "-m", "services.robot_sim"], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
+    with service_process("robot_sim", router_endpoint, subprocess.DEVNULL, HANDOVER_SIM__CAMERAS="false") as proc:
         yield proc
-    finally:
-        stop_process(proc)
 
 
 def wait_state(bus: Bus, timeout: float = 30.0):
@@ -93,13 +87,8 @@ def test_service_streams_answers_requests_and_survives_bad_ones(settings, sim_pr
 
 @pytest.fixture
 def sim_process_cameras(router_endpoint):
-    env = service_env(router_endpoint, HANDOVER_SIM__CAMERAS="true")
-    proc = subprocess.Popen([sys.executable, "-m", "services.robot_sim"], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
+    with service_process("robot_sim", router_endpoint, subprocess.DEVNULL, HANDOVER_SIM__CAMERAS="true") as proc:
         yield proc
-    finally:
-        stop_process(proc)
 
 
 def test_both_cameras_publish_rgbd_frames_at_30hz_of_sim_time(settings, sim_process_cameras):
