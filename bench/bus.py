@@ -23,10 +23,10 @@ import numpy as np
 import zenoh
 
 from bench.common import free_port, percentiles, print_table, write_results
-from shared import codec
-from shared.bus import Bus
-from shared.config import Settings
-from shared.schemas import Features
+from shared.contract import codec
+from shared.runtime.bus import Bus
+from shared.runtime.config import Settings
+from shared.contract.messages import Features
 
 SIZES = {"200 B": 25, "100 KB": 25_000}  # float32 entries of Features.f -> encoded size
 

@@ -25,8 +25,8 @@ from services.intent.dataset import DATASETS, generate
 from services.intent.model import CausalTransformer
 from services.intent.predictor import IntentPredictor
 from services.intent.train import TrainConfig, train_on
-from shared.config import Settings
-from shared.schemas import Features
+from shared.runtime.config import Settings
+from shared.contract.messages import Features
 
 
 def time_model_steps(model: torch.nn.Module, xs: np.ndarray, starts: set[int]) -> list[float]:

@@ -23,9 +23,9 @@ import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from services.perception.pipeline import PerceptionCore  # noqa: E402
-from shared.config import Settings  # noqa: E402
-from shared.markers import CUBE_SIZE  # noqa: E402
-from shared.schemas import CameraFrame, HumanSkeleton  # noqa: E402
+from shared.runtime.config import Settings  # noqa: E402
+from shared.workcell.markers import CUBE_SIZE  # noqa: E402
+from shared.contract.messages import CameraFrame, HumanSkeleton  # noqa: E402
 
 FLOOR_CAMERA_MS = 10.0
 RESULTS = Path(__file__).resolve().parent / "results" / "perception.json"

@@ -28,8 +28,8 @@ from services.planner.collision import World, human_obstacles
 from services.planner.kinematics import GoalCache, build_goal_cache, tcp_pose
 from services.planner.ompl_fallback import resample_arclength, smooth_path, solve_rrtconnect
 from services.planner.stomp import Stomp, StompConfig, required_duration
-from shared.config import GridConfig
-from shared.schemas import HumanSkeleton
+from shared.runtime.config import GridConfig
+from shared.contract.messages import HumanSkeleton
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -93,9 +93,9 @@ def action_timings(seed: int, n: int = 30) -> dict:
     """Planning wall time of whole actions from the ready pose: predictive, definitive, return."""
     from services.planner.motion import InProcessOmpl, MotionPlanner
     from services.planner.policy import ActionManager
-    from shared import arm
-    from shared.config import Settings
-    from shared.schemas import Heatmap, ObjectDetection, RobotState
+    from shared.workcell import arm
+    from shared.runtime.config import Settings
+    from shared.contract.messages import Heatmap, ObjectDetection, RobotState
 
     settings = Settings(planner={"ompl_process": False})
     cache = build_goal_cache(settings.grid, settings.planner.traverse_height, settings.planner.pregrasp_clearance,

@@ -19,8 +19,8 @@ import numpy as np
 
 from services.robot_sim.executor import joint_move
 from services.robot_sim.sim import CAMERA_NAMES, Simulator
-from shared import arm
-from shared.config import Settings
+from shared.workcell import arm
+from shared.runtime.config import Settings
 
 RESULTS = Path(__file__).resolve().parent / "results" / "robot_sim.json"
 
@@ -129,8 +129,8 @@ def bench_service(seconds: float, width: int = 320, height: int = 240) -> dict:
     import subprocess
     import sys
 
-    from shared.bus import Bus, BusError
-    from shared.schemas import CameraFrame, RobotState, StatusRequest
+    from shared.runtime.bus import Bus, BusError
+    from shared.contract.messages import CameraFrame, RobotState, StatusRequest
 
     with socket.socket() as so:
         so.bind(("127.0.0.1", 0))
@@ -139,7 +139,7 @@ def bench_service(seconds: float, width: int = 320, height: int = 240) -> dict:
     env = dict(os.environ, HANDOVER_ZENOH__ROUTER=endpoint, HANDOVER_SIM__CAMERAS="true",
                HANDOVER_SIM__CAMERA_WIDTH=str(width), HANDOVER_SIM__CAMERA_HEIGHT=str(height))
     root = Path(__file__).resolve().parents[1]
-    procs = [subprocess.Popen([sys.executable, "-m", "shared.cli", "router"], cwd=root, env=env,
+    procs = [subprocess.Popen([sys.executable, "-m", "tools.cli", "router"], cwd=root, env=env,
                               stderr=subprocess.DEVNULL)]
     try:
         time.sleep(1.0)

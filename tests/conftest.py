@@ -1,6 +1,6 @@
 """Fixtures shared by all tests: free loopback ports, a real Zenoh router process, settings for it.
 
-Everything runs on 127.0.0.1 with multicast scouting off (shared/bus.py never enables it).
+Everything runs on 127.0.0.1 with multicast scouting off (shared/runtime/bus.py never enables it).
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from bench.common import free_port  # noqa: F401 (re-exported to the tests)
-from shared.config import Settings
+from shared.runtime.config import Settings
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT.parent / "shared" / "reference"
@@ -65,7 +65,7 @@ def router_endpoint():
     """A real Zenoh router process (`handover router`) on a free loopback port."""
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "shared.cli", "router"], cwd=ROOT,
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "router"], cwd=ROOT,
                             env=service_env(endpoint), stderr=subprocess.DEVNULL)
     try:
         wait_port(port)
@@ -90,7 +90,7 @@ def reference_dir() -> Path:
 @contextlib.contextmanager
 def running_stack(tmp: Path, api_token: str | None = None, timeout: float = 120.0):
     """The whole stack under supervisord on free loopback ports, healthy; stopped afterwards."""
-    from shared.stack import Stack
+    from tools.stack import Stack
 
     settings = Settings(zenoh={"router": f"tcp/127.0.0.1:{free_port()}"}, run_dir=tmp / "run",
                         control={"port": free_port(), "db": str(tmp / "handover.db"), "api_token": api_token})
@@ -105,8 +105,8 @@ def running_stack(tmp: Path, api_token: str | None = None, timeout: float = 120.
 
 def wait_reply(bus, key: str, timeout: float = 30.0, until=lambda reply: True):
     """Ask the queryable on ``key`` (a StatusRequest) until it answers with a reply ``until`` accepts."""
-    from shared.bus import BusError
-    from shared.schemas import StatusRequest
+    from shared.runtime.bus import BusError
+    from shared.contract.messages import StatusRequest
 
     deadline = time.monotonic() + timeout
     last = "no reply"

@@ -26,7 +26,7 @@ from pydantic import BaseModel, Field, field_validator
 from services.control.metrics import summarize
 from services.control.store import Store
 from services.control.trials import TrialRunner, TrialSpec, random_slots
-from shared.config import Settings
+from shared.runtime.config import Settings
 
 
 class TrialRequest(BaseModel):

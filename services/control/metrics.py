@@ -22,7 +22,7 @@ from typing import Any
 
 from scipy import stats
 
-from shared.config import GridConfig
+from shared.runtime.config import GridConfig
 
 TIMES = ("response_time", "start_to_grab", "idle_time")
 

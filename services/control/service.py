@@ -1,6 +1,6 @@
 """The control service: the FastAPI app served by uvicorn, wired to the bus.
 
-The bus is opened by the service runtime (shared/service.py) before the HTTP server starts and
+The bus is opened by the service runtime (shared/runtime/service.py) before the HTTP server starts and
 closed after it stops, so the process always exits (NOTES.md). Zenoh callbacks only hand messages to
 the trial runner's inbox; blocking requests run on the HTTP worker or trial threads.
 """
@@ -14,11 +14,11 @@ import uvicorn
 from services.control.app import create_app
 from services.control.store import Store
 from services.control.trials import TrialFailed, TrialRunner
-from shared.bus import Bus, BusError, Latest
-from shared.health import HealthMonitor
-from shared.schemas import (ModeRequest, ObjectDetection, ObjectTruth, PlacementRequest, PlannerStatus, ResetRequest,
+from shared.runtime.bus import Bus, BusError, Latest
+from shared.runtime.health import HealthMonitor
+from shared.contract.messages import (ModeRequest, ObjectDetection, ObjectTruth, PlacementRequest, PlannerStatus, ResetRequest,
                             RobotState, StopRequest, TrialEvent)
-from shared.service import Service
+from shared.runtime.service import Service
 
 
 class ZenohWorkcell:

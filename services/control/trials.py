@@ -23,8 +23,8 @@ import numpy as np
 
 from services.control.metrics import PlacementLog, placement_metrics
 from services.control.store import Store
-from shared.config import GridConfig
-from shared.schemas import ObjectDetection, ObjectTruth, PlannerStatus, RobotState, TrialEvent
+from shared.runtime.config import GridConfig
+from shared.contract.messages import ObjectDetection, ObjectTruth, PlannerStatus, RobotState, TrialEvent
 
 log = logging.getLogger("handover.control.trials")
 

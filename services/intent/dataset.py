@@ -35,7 +35,7 @@ import numpy as np
 from tqdm import tqdm
 
 from services.intent.data import PlacementSet
-from shared.config import Settings
+from shared.runtime.config import Settings
 
 GENERATOR_VERSION = 2
 #: the code a recorded trajectory depends on; a cached dataset recorded with other code is re-recorded
@@ -175,7 +175,7 @@ def load_or_generate(name: str, settings: Settings | None = None, cache_dir: Pat
 
 
 def main(argv: list[str] | None = None) -> int:
-    from shared.config import add_config_arguments, settings_from_args
+    from shared.runtime.config import add_config_arguments, settings_from_args
 
     ap = argparse.ArgumentParser(description="record a placement dataset through perception's truth path")
     ap.add_argument("--name", choices=sorted(DATASETS), default="default")

@@ -133,7 +133,7 @@ def _load_data(args: argparse.Namespace, ckpt: Checkpoint) -> PlacementSet:
     if args.data:
         return PlacementSet.load(args.data)
     from services.intent.dataset import load_or_generate
-    from shared.config import Settings
+    from shared.runtime.config import Settings
 
     return load_or_generate(ckpt.dataset.get("name", "large"), Settings(grid=ckpt.grid), cache_dir=Path(args.cache),
                             progress=not args.no_progress)

@@ -24,8 +24,8 @@ import torch
 from services.intent.checkpoint import Checkpoint, find_checkpoint
 from services.intent.labels import WeightedPrediction
 from services.perception.features import FEATURE_INDEX
-from shared.config import Settings
-from shared.schemas import Features, Heatmap
+from shared.runtime.config import Settings
+from shared.contract.messages import Features, Heatmap
 
 log = logging.getLogger("handover.intent.predictor")
 

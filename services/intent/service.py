@@ -14,9 +14,9 @@ from typing import Any
 import torch
 
 from services.intent.predictor import IntentPredictor
-from shared.bus import Bus
-from shared.schemas import Features
-from shared.service import Service
+from shared.runtime.bus import Bus
+from shared.contract.messages import Features
+from shared.runtime.service import Service
 
 
 class IntentService(Service):

@@ -152,7 +152,7 @@ def train_on(ds: PlacementSet, cfg: TrainConfig, progress: bool = True,
 
 
 def main(argv: list[str] | None = None) -> int:
-    from shared.config import add_config_arguments, settings_from_args
+    from shared.runtime.config import add_config_arguments, settings_from_args
 
     ap = argparse.ArgumentParser(description="train the intent model")
     ap.add_argument("--data", type=Path, default=None, help="a dataset .npz (else --dataset is generated)")

@@ -1,6 +1,6 @@
 """Entry point: `python -m services.perception [--config FILE] [--set perception.source=camera]`."""
 from services.perception.service import PerceptionService
-from shared.service import main_for
+from shared.runtime.service import main_for
 
 if __name__ == "__main__":
     main_for(PerceptionService)

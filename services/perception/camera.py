@@ -1,6 +1,6 @@
 """Camera-mode keypoints: the person's colour markers found in an RGB-D frame with OpenCV.
 
-Each marker of `shared.markers.MARKER_RGBA` is a flat-coloured sphere (body markers
+Each marker of `shared.workcell.markers.MARKER_RGBA` is a flat-coloured sphere (body markers
 `MARKER_RADIUS`, face markers `FACE_MARKER_RADIUS`). Per colour: `cv2.inRange` threshold and the
 largest connected blob. The sphere centre starts on the ray through the blob centroid at the range
 that each blob pixel's depth implies (exact ray-sphere geometry, median), and is refined by a
@@ -22,16 +22,16 @@ import cv2
 import numpy as np
 
 from services.perception.features import Keypoints
-from shared.config import CameraKeypointConfig
-from shared import markers
-from shared.markers import MARKER_RADIUS, MARKER_RGBA
-from shared.schemas import CameraFrame
+from shared.runtime.config import CameraKeypointConfig
+from shared.workcell import markers
+from shared.workcell.markers import MARKER_RADIUS, MARKER_RGBA
+from shared.contract.messages import CameraFrame
 
 _EPS3 = 1e-9 * np.eye(3)
 FACE_MARKERS = ("nose", "cheek_left", "cheek_right")
 BODY_MARKERS = ("palm", "elbow", "shoulder")
 
-#: the face model (shared/markers.py: the simulated person's face; for a real person a per-person
+#: the face model (shared/workcell/markers.py: the simulated person's face; for a real person a per-person
 #: calibration passed to `MarkerKeypointDetector`) and the face markers' radii
 FACE_MODEL: dict[str, np.ndarray] = {name: np.array(pos) for name, pos in markers.FACE_MODEL.items()}
 FACE_MARKER_RADIUS: dict[str, float] = {n: markers.FACE_MARKER_RADIUS for n in FACE_MODEL}

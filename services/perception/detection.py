@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from shared.config import DetectionConfig, GridConfig
-from shared.markers import CUBE_RGBA, CUBE_SIZE
-from shared.schemas import CameraFrame, ObjectDetection, ObjectTruth
+from shared.runtime.config import DetectionConfig, GridConfig
+from shared.workcell.markers import CUBE_RGBA, CUBE_SIZE
+from shared.contract.messages import CameraFrame, ObjectDetection, ObjectTruth
 
 
 @dataclass

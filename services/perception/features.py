@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.arm import quat_to_mat
-from shared.config import PerceptionConfig, Settings
-from shared.schemas import Features
+from shared.workcell.arm import quat_to_mat
+from shared.runtime.config import PerceptionConfig, Settings
+from shared.contract.messages import Features
 
 LAYOUT_VERSION = 1
 

@@ -13,8 +13,8 @@ from services.perception.camera import MarkerKeypointDetector
 from services.perception.detection import ObjectDetector
 from services.perception.features import FeatureExtractor
 from services.perception.sensing import SensingModel
-from shared.config import Settings
-from shared.schemas import CameraFrame, Features, HumanSkeleton, ObjectDetection, ObjectTruth
+from shared.runtime.config import Settings
+from shared.contract.messages import CameraFrame, Features, HumanSkeleton, ObjectDetection, ObjectTruth
 
 
 class PerceptionCore:

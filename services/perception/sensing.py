@@ -14,8 +14,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from services.perception.features import Keypoints
-from shared.config import SensingConfig
-from shared.schemas import HumanSkeleton
+from shared.runtime.config import SensingConfig
+from shared.contract.messages import HumanSkeleton
 
 _POINTS = ("palm", "elbow", "shoulder", "head_pos")
 

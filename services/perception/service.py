@@ -12,9 +12,9 @@ import threading
 from typing import Any
 
 from services.perception.pipeline import PerceptionCore
-from shared.bus import Bus
-from shared.schemas import CameraFrame, HumanSkeleton, Message, ObjectTruth, TrialEvent
-from shared.service import Service
+from shared.runtime.bus import Bus
+from shared.contract.messages import CameraFrame, HumanSkeleton, Message, ObjectTruth, TrialEvent
+from shared.runtime.service import Service
 
 
 class PerceptionService(Service):

@@ -1,6 +1,6 @@
 """Entry point: `python -m services.planner` (see services/planner/README.md)."""
 from services.planner.service import PlannerService
-from shared.service import main_for
+from shared.runtime.service import main_for
 
 if __name__ == "__main__":
     main_for(PlannerService)

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.planner.kinematics import LOWER, SPHERES, UPPER, sphere_xyz
-from shared.markers import CUBE_SIZE
-from shared.schemas import HumanSkeleton
+from shared.workcell.markers import CUBE_SIZE
+from shared.contract.messages import HumanSkeleton
 
 
 #: clearance a path must keep at every checked sample: between samples ``resolution`` rad apart the

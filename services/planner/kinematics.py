@@ -1,6 +1,6 @@
 """Vectorised Sawyer kinematics for the planner: FK, collision spheres, top-down IK, the goal cache.
 
-Forward kinematics is built from `shared.arm.CHAIN` (the same numbers robot_sim builds its MuJoCo
+Forward kinematics is built from `shared.workcell.arm.CHAIN` (the same numbers robot_sim builds its MuJoCo
 model from), vectorised with NumPy over any leading batch shape ``(..., 7)`` - e.g. rollouts x
 timesteps x 7 in STOMP. The arm's collision geometry is a set of spheres placed along the capsules
 of each link and of the gripper. IK is a batched damped least squares with a null-space pull
@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared import arm
-from shared.config import GridConfig
-from shared.markers import CUBE_SIZE
+from shared.workcell import arm
+from shared.runtime.config import GridConfig
+from shared.workcell.markers import CUBE_SIZE
 
 DOF = arm.DOF
 LOWER = arm.LOWER

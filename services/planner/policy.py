@@ -61,9 +61,9 @@ import numpy as np
 from services.planner.collision import VALID_CLEARANCE, World, densify, human_obstacles
 from services.planner.kinematics import GoalCache, build_goal_cache, solve_ik, top_down_rotation
 from services.planner.motion import InProcessOmpl, MotionPlanner, build_world, sample
-from shared import arm
-from shared.config import Settings
-from shared.schemas import (HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, PlannerStatus, RobotState,
+from shared.workcell import arm
+from shared.runtime.config import Settings
+from shared.contract.messages import (HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, PlannerStatus, RobotState,
                             Trajectory, TrialEvent)
 
 log = logging.getLogger("handover.planner.policy")

@@ -11,9 +11,9 @@ from typing import Any
 
 from services.planner.motion import MotionPlanner, make_ompl
 from services.planner.policy import ActionManager, Output, PolicyThreads
-from shared.bus import Bus
-from shared.schemas import HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, Reply, RobotState, TrialEvent
-from shared.service import Service
+from shared.runtime.bus import Bus
+from shared.contract.messages import HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, Reply, RobotState, TrialEvent
+from shared.runtime.service import Service
 
 
 class PlannerService(Service):

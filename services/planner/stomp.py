@@ -16,7 +16,7 @@ What it does, and which complaint about the reference implementations each choic
   evaluated at waypoints and midpoints; the result is accepted only after a dense validity check.
 
 Trajectories are timed uniformly over a duration chosen so no joint exceeds ``velocity_scale`` of
-`shared.arm.MAX_VELOCITY` (the same limits the reactive mode uses).
+`shared.workcell.arm.MAX_VELOCITY` (the same limits the reactive mode uses).
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ import numpy as np
 
 from services.planner.collision import VALID_CLEARANCE, World
 from services.planner.kinematics import LOWER, UPPER
-from shared import arm
+from shared.workcell import arm
 
 
 @dataclass
@@ -45,7 +45,7 @@ class StompConfig:
     limit_margin: float = 0.05  # rad
     pin: int = 2  # waypoints pinned at each end (2: position and velocity)
     check_resolution: float = 0.02  # rad, dense validity check of the result
-    velocity_scale: float = 1.0  # fraction of shared.arm.MAX_VELOCITY
+    velocity_scale: float = 1.0  # fraction of shared.workcell.arm.MAX_VELOCITY
     min_duration: float = 0.3  # s
     extra_iterations: int = 0  # keep optimising for smoothness this many iterations after valid
 

@@ -4,11 +4,11 @@ The executor turns the planner's time-stamped joint trajectories into a referenc
 for the joint servos at every physics step. Rules:
 
 - A trajectory is validated before anything runs: positions within the URDF joint limits
-  (shared/arm.py LOWER/UPPER), waypoint-to-waypoint (finite difference) speeds within the URDF velocity
+  (shared/workcell/arm.py LOWER/UPPER), waypoint-to-waypoint (finite difference) speeds within the URDF velocity
   limits (MAX_VELOCITY) times ``1 + VELOCITY_TOLERANCE``, a finite end time not in the past, and a
   start no farther than ``MAX_START_GAP`` rad from the current reference. A violation rejects it with
   the reason; the running motion is untouched.
-- The trajectory runs as `shared.trajectory.JointCurve`, the piecewise cubic Hermite curve through
+- The trajectory runs as `shared.workcell.trajectory.JointCurve`, the piecewise cubic Hermite curve through
   its waypoints that the planner predicts too (it starts at the speed its first waypoints imply and
   ends at rest).
 - Preemption: a new trajectory takes over from the current reference. The difference in position
@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared import arm
-from shared.schemas import Trajectory
-from shared.trajectory import JointCurve
+from shared.workcell import arm
+from shared.contract.messages import Trajectory
+from shared.workcell.trajectory import JointCurve
 
 VELOCITY_TOLERANCE = 0.02
 MAX_START_GAP = 0.5  # rad

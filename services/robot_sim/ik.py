@@ -11,7 +11,7 @@ import math
 import mujoco
 import numpy as np
 
-from shared import arm
+from shared.workcell import arm
 
 from .world import WorldIds
 

@@ -35,9 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from shared import markers
-from shared.config import GridConfig
-from shared.schemas import HumanSkeleton
+from shared.workcell import markers
+from shared.runtime.config import GridConfig
+from shared.contract.messages import HumanSkeleton
 
 from .world import CUBE_IN_HAND, FOREARM, UPPER_ARM, Layout
 

@@ -17,10 +17,10 @@ import threading
 import time
 from typing import Any
 
-from shared.bus import Bus
-from shared.schemas import (Heartbeat, PlacementRequest, PlannerStatus, Reply, ResetRequest, StatusRequest,
+from shared.runtime.bus import Bus
+from shared.contract.messages import (Heartbeat, PlacementRequest, PlannerStatus, Reply, ResetRequest, StatusRequest,
                             StopRequest, Trajectory)
-from shared.service import Service
+from shared.runtime.service import Service
 
 from .executor import TrajectoryRejected
 from .sim import CAMERA_NAMES, Simulator, StepOutput

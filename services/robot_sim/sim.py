@@ -23,9 +23,9 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from shared import arm, markers
-from shared.config import Settings
-from shared.schemas import CameraFrame, Clock, HumanSkeleton, ObjectTruth, RobotState, Trajectory, TrialEvent
+from shared.workcell import arm, markers
+from shared.runtime.config import Settings
+from shared.contract.messages import CameraFrame, Clock, HumanSkeleton, ObjectTruth, RobotState, Trajectory, TrialEvent
 
 from . import world as W
 from .executor import Executor, TrajectoryRejected

@@ -1,9 +1,9 @@
 """The MuJoCo workcell, built in code with MjSpec: Sawyer arm + gripper, table grid, cubes, person, cameras.
 
 Nothing is read from disk. The arm's kinematic chain, joint limits and collision capsules come from
-shared/arm.py (one source with the planner); masses and inertias are the Menagerie Sawyer's
+shared/workcell/arm.py (one source with the planner); masses and inertias are the Menagerie Sawyer's
 (``reference/sawyer/sawyer.xml``, Apache-2.0). The gripper is the project's own parallel-jaw gripper
-whose tool centre point (site ``tcp``) lies `shared.arm.TCP_OFFSET` along the flange's +z axis.
+whose tool centre point (site ``tcp``) lies `shared.workcell.arm.TCP_OFFSET` along the flange's +z axis.
 
 Collision classes (contype / conaffinity bits): robot geoms (1 / 2) touch the table and cubes but not
 each other; table (2 / 1) and cubes (2 / 3) touch the robot, and cubes touch the table and each other;
@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from shared import arm, markers
-from shared.config import Settings
+from shared.workcell import arm, markers
+from shared.runtime.config import Settings
 
 # masses/inertias of the Menagerie model: (mass, pos, quat, diaginertia) per body
 _INERTIALS = {

@@ -4,7 +4,7 @@ import math
 import pytest
 
 from services.control.metrics import PlacementLog, last_predictive_goal, placement_metrics, summarize
-from shared.config import GridConfig
+from shared.runtime.config import GridConfig
 
 GRID = GridConfig()
 

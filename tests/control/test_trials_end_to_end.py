@@ -10,8 +10,8 @@ import time
 import httpx
 import pytest
 
-from shared.bus import Bus
-from shared.schemas import RobotState
+from shared.runtime.bus import Bus
+from shared.contract.messages import RobotState
 
 from tests.conftest import running_stack
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from shared.schemas import HumanSkeleton  # noqa: E402
-from shared.service import Service, main_for  # noqa: E402
+from shared.contract.messages import HumanSkeleton  # noqa: E402
+from shared.runtime.service import Service, main_for  # noqa: E402
 
 
 class SkeletonCounter(Service):

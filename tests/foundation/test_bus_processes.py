@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shared.bus import Bus, BusError
-from shared.codec import packb
-from shared.schemas import Heartbeat, HumanSkeleton, Reply, StatusRequest
+from shared.runtime.bus import Bus, BusError
+from shared.contract.codec import packb
+from shared.contract.messages import Heartbeat, HumanSkeleton, Reply, StatusRequest
 
 from tests.conftest import ROOT, service_env, stop_process, wait_reply
 

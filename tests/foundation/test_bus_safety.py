@@ -18,9 +18,9 @@ def run_snippet(code: str, timeout: float = 20.0) -> subprocess.CompletedProcess
 
 def test_a_process_that_forgets_to_close_its_bus_still_exits():
     out = run_snippet(f"""
-        from shared.bus import Bus
-        from shared.config import Settings
-        from shared.schemas import HumanSkeleton, StatusRequest, Reply
+        from shared.runtime.bus import Bus
+        from shared.runtime.config import Settings
+        from shared.contract.messages import HumanSkeleton, StatusRequest, Reply
         bus = Bus({PEER}, "forgetful").open()
         bus.subscribe(bus.keys.skeleton, HumanSkeleton, lambda m: None)
         bus.queryable(bus.keys.status("forgetful"), StatusRequest, lambda r: Reply(t=0.0, ok=True))
@@ -33,8 +33,8 @@ def test_a_process_that_forgets_to_close_its_bus_still_exits():
 def test_a_forked_child_gets_a_clear_error_instead_of_a_hang():
     out = run_snippet(f"""
         import os
-        from shared.bus import Bus, BusError
-        from shared.config import Settings
+        from shared.runtime.bus import Bus, BusError
+        from shared.runtime.config import Settings
         bus = Bus({PEER}, "parent").open()
         pid = os.fork()
         if pid == 0:

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from hypothesis.extra import numpy as hnp
 
-from shared.codec import NDARRAY_EXT, CodecError, packb, unpackb
+from shared.contract.codec import NDARRAY_EXT, CodecError, packb, unpackb
 
 dtypes = st.one_of(hnp.boolean_dtypes(), hnp.integer_dtypes(endianness="="), hnp.unsigned_integer_dtypes(endianness="="),
                    hnp.floating_dtypes(endianness="="), hnp.complex_number_dtypes(endianness="="),

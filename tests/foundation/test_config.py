@@ -2,7 +2,7 @@
 import pytest
 from pydantic import ValidationError
 
-from shared.config import GridConfig, Settings, load_settings
+from shared.runtime.config import GridConfig, Settings, load_settings
 
 
 def test_defaults_match_the_design():

@@ -1,7 +1,7 @@
 """Every key is built from the workcell name under handover/<workcell>/."""
 import pytest
 
-from shared.keys import Keys
+from shared.contract.keys import Keys
 
 
 def test_keys_are_prefixed_by_the_workcell():

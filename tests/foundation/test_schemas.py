@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings, strategies as st
 from hypothesis.extra import numpy as hnp
 
-from shared import schemas
-from shared.codec import packb
-from shared.schemas import ALL_MESSAGES, SchemaError
+from shared.contract import messages as msgs
+from shared.contract.codec import packb
+from shared.contract.messages import ALL_MESSAGES, SchemaError
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)
 unit = st.floats(0.0, 1.0)
@@ -65,16 +65,16 @@ def messages(draw, cls):
             kwargs[f.name] = draw(hnp.arrays(dtype, shape, elements=elements))
         else:
             kwargs[f.name] = draw(SPECIAL.get(f.name, _scalar(hints[f.name])))
-    if cls is schemas.HumanSkeleton:
+    if cls is msgs.HumanSkeleton:
         q = draw(hnp.arrays(np.float64, 4, elements=st.floats(0.1, 1.0)))
         kwargs["head_quat"] = q / np.linalg.norm(q)
-    if cls is schemas.Trajectory:
+    if cls is msgs.Trajectory:
         steps = draw(hnp.arrays(np.float64, dims["T"], elements=st.floats(0.001, 1.0)))
         kwargs["times"] = np.cumsum(steps)
-    if cls is schemas.ObjectTruth:
+    if cls is msgs.ObjectTruth:
         n = dims["N"]
         kwargs.update(ids=[str(i) for i in range(n)], held_by_human=[False] * n, held_by_robot=[False] * n)
-    if cls is schemas.Features:
+    if cls is msgs.Features:
         kwargs["valid"] = kwargs["valid"] & np.isfinite(kwargs["f"])
     return cls(**kwargs)
 
@@ -101,14 +101,14 @@ def _skeleton(**over):
     base = dict(t=1.0, palm=np.zeros(3), elbow=np.zeros(3), shoulder=np.zeros(3), head_pos=np.zeros(3),
                 head_quat=np.array([1.0, 0, 0, 0]))
     base.update(over)
-    return schemas.HumanSkeleton(**base)
+    return msgs.HumanSkeleton(**base)
 
 
 def test_a_wrong_version_is_an_error():
     d = _skeleton().to_dict()
     d["v"] = 99
     with pytest.raises(SchemaError, match="version"):
-        schemas.HumanSkeleton.decode(packb(d))
+        msgs.HumanSkeleton.decode(packb(d))
 
 
 @pytest.mark.parametrize("change, match", [
@@ -124,43 +124,43 @@ def test_invalid_content_is_an_error(change, match):
     d = _skeleton().to_dict()
     d.update(change)
     with pytest.raises(SchemaError, match=match):
-        schemas.HumanSkeleton.decode(packb(d))
+        msgs.HumanSkeleton.decode(packb(d))
 
 
 def test_a_missing_field_is_an_error():
     d = _skeleton().to_dict()
     del d["palm"]
     with pytest.raises(SchemaError, match="missing field"):
-        schemas.HumanSkeleton.decode(packb(d))
+        msgs.HumanSkeleton.decode(packb(d))
 
 
 def test_a_non_map_payload_is_an_error():
     with pytest.raises(SchemaError):
-        schemas.Heatmap.decode(packb([1, 2, 3]))
+        msgs.Heatmap.decode(packb([1, 2, 3]))
 
 
 def test_trajectory_shapes_must_agree_and_times_increase():
     ok = dict(t=0.0, id="a", kind="predictive", times=np.array([0.0, 0.1]), q=np.zeros((2, 7)), gripper=np.ones(2))
-    schemas.Trajectory(**ok).encode()
+    msgs.Trajectory(**ok).encode()
     with pytest.raises(SchemaError, match="disagrees"):
-        schemas.Trajectory(**{**ok, "q": np.zeros((3, 7))}).encode()
+        msgs.Trajectory(**{**ok, "q": np.zeros((3, 7))}).encode()
     with pytest.raises(SchemaError, match="increasing"):
-        schemas.Trajectory(**{**ok, "times": np.array([0.1, 0.1])}).encode()
+        msgs.Trajectory(**{**ok, "times": np.array([0.1, 0.1])}).encode()
 
 
 def test_heatmap_cell_must_lie_on_the_map():
     with pytest.raises(SchemaError, match="outside"):
-        schemas.Heatmap(t=0.0, p=np.zeros((5, 10)), p_bar=np.zeros((5, 10)), p_hat=0.0, cell=[5, 0]).encode()
+        msgs.Heatmap(t=0.0, p=np.zeros((5, 10)), p_bar=np.zeros((5, 10)), p_hat=0.0, cell=[5, 0]).encode()
 
 
 def test_another_tool_can_publish_a_skeleton_with_plain_lists():
     raw = msgpack.packb({"v": 1, "t": 0.5, "palm": [0.1, 0.2, 0.3], "elbow": [0, 0, 0], "shoulder": [0, 0, 0],
                          "head_pos": [0, 0, 1], "head_quat": [1, 0, 0, 0], "holding": True, "side": "left"})
-    msg = schemas.HumanSkeleton.decode(raw)
+    msg = msgs.HumanSkeleton.decode(raw)
     assert msg.palm.dtype == np.float64 and msg.side == "left"
 
 
 def test_the_user_facing_schema_reference_is_up_to_date():
-    from shared.schema_docs import main
+    from tools.docs import main
 
-    assert main(["--check"]) == 0, "run: python -m shared.schema_docs"
+    assert main(["--check"]) == 0, "run: python -m tools.docs"

@@ -3,8 +3,8 @@ import time
 
 import numpy as np
 
-from shared.bus import Bus
-from shared.schemas import HumanSkeleton
+from shared.runtime.bus import Bus
+from shared.contract.messages import HumanSkeleton
 
 
 def test_a_published_skeleton_reaches_a_subscriber_through_the_router(settings):

@@ -10,8 +10,8 @@ from pathlib import Path
 import msgpack
 import pytest
 
-from shared.keys import Keys
-from shared.stack import PROGRAMS, SERVICES
+from shared.contract.keys import Keys
+from tools.stack import PROGRAMS, SERVICES
 
 from tests.conftest import ROOT, free_port, running_stack, stop_process
 
@@ -91,17 +91,17 @@ def test_handover_up_then_down_leaves_no_process_of_the_project_behind(tmp_path)
     run_dir = tmp_path / "run"
     overrides = ["--set", f"zenoh.router=tcp/127.0.0.1:{free_port()}", "--set", f"run_dir={run_dir}",
                  "--set", f"control.port={free_port()}", "--set", f"control.db={tmp_path / 'h.db'}"]
-    up = subprocess.run([sys.executable, "-m", "shared.cli", "up", *overrides], cwd=ROOT,
+    up = subprocess.run([sys.executable, "-m", "tools.cli", "up", *overrides], cwd=ROOT,
                         capture_output=True, text=True, timeout=180)
     try:
         assert up.returncode == 0, up.stderr
         assert "stack is up" in up.stdout
         assert len(project_processes(run_dir)) >= len(PROGRAMS) + 1
-        status = subprocess.run([sys.executable, "-m", "shared.cli", "status", *overrides], cwd=ROOT,
+        status = subprocess.run([sys.executable, "-m", "tools.cli", "status", *overrides], cwd=ROOT,
                                 capture_output=True, text=True, timeout=60)
         assert status.returncode == 0 and status.stdout.count("RUNNING") == len(PROGRAMS)
     finally:
-        down = subprocess.run([sys.executable, "-m", "shared.cli", "down", *overrides], cwd=ROOT,
+        down = subprocess.run([sys.executable, "-m", "tools.cli", "down", *overrides], cwd=ROOT,
                               capture_output=True, text=True, timeout=60)
     assert down.returncode == 0, down.stderr
     deadline = time.monotonic() + 10

@@ -3,8 +3,8 @@ rest, and starting at the speed the waypoints imply (so a continuation of a moti
 import numpy as np
 import pytest
 
-from shared import arm
-from shared.trajectory import JointCurve
+from shared.workcell import arm
+from shared.workcell.trajectory import JointCurve
 
 T = np.linspace(0.0, 1.0, 21)
 DIRECTION = np.array([0.4, -0.3, 0.2, 0.5, -0.6, 0.3, 0.7])

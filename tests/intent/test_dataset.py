@@ -4,7 +4,7 @@ import pytest
 
 from services.intent.dataset import DATASETS, DatasetSpec, generate, load_or_generate, record_placement
 from services.perception.features import FEATURE_INDEX, FEATURE_SIZE, LAYOUT_VERSION
-from shared.config import Settings
+from shared.runtime.config import Settings
 
 
 @pytest.fixture(scope="module")

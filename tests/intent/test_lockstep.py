@@ -4,7 +4,7 @@ import torch
 
 from services.intent.predictor import IntentPredictor
 from services.perception.pipeline import PerceptionCore
-from shared.config import Settings
+from shared.runtime.config import Settings
 
 torch.set_num_threads(1)
 

@@ -5,8 +5,8 @@ import torch
 
 from services.intent.evaluate import predict_maps, weighted_maps
 from services.intent.predictor import IntentPredictor
-from shared.config import Settings
-from shared.schemas import Features, Heatmap
+from shared.runtime.config import Settings
+from shared.contract.messages import Features, Heatmap
 
 torch.set_num_threads(1)
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from services.intent.service import IntentService
-from shared.bus import Bus
-from shared.codec import packb
-from shared.schemas import Features, Heatmap
-from shared.service import run_service
+from shared.runtime.bus import Bus
+from shared.contract.codec import packb
+from shared.contract.messages import Features, Heatmap
+from shared.runtime.service import run_service
 
 from tests.conftest import service_process, wait_reply
 

@@ -42,8 +42,8 @@ def test_a_10_by_20_checkpoint_ships_too_and_serves_10_by_20_heatmaps():
     from services.intent.checkpoint import CHECKPOINT_DIR
     from services.intent.dataset import record_placement
     from services.intent.predictor import IntentPredictor
-    from shared.config import Settings
-    from shared.schemas import Features, Heatmap
+    from shared.runtime.config import Settings
+    from shared.contract.messages import Features, Heatmap
 
     settings = Settings(grid={"n": 10, "m": 20, "cell": 0.04})
     assert find_checkpoint(None, 10, 20) == CHECKPOINT_DIR / "grid_10x20.pt"

@@ -16,8 +16,8 @@ import numpy as np  # noqa: E402
 
 from services.perception.camera import (BODY_MARKERS, FACE_MARKER_RADIUS, FACE_MARKERS,  # noqa: E402
                                         FACE_MODEL)
-from shared.markers import HEAD_RADIUS, CUBE_RGBA, CUBE_SIZE, MARKER_RADIUS, MARKER_RGBA, TABLE_RGBA  # noqa: E402
-from shared.schemas import CameraFrame  # noqa: E402
+from shared.workcell.markers import HEAD_RADIUS, CUBE_RGBA, CUBE_SIZE, MARKER_RADIUS, MARKER_RGBA, TABLE_RGBA  # noqa: E402
+from shared.contract.messages import CameraFrame  # noqa: E402
 
 SKIN_RGBA = (0.80, 0.66, 0.56, 1.0)
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from services.perception.detection import ObjectDetector
-from shared.config import DetectionConfig, GridConfig
-from shared.markers import CUBE_SIZE
-from shared.schemas import ObjectTruth
+from shared.runtime.config import DetectionConfig, GridConfig
+from shared.workcell.markers import CUBE_SIZE
+from shared.contract.messages import ObjectTruth
 from tests.perception.synthetic import SyntheticScene
 
 GRID = GridConfig()

@@ -9,8 +9,8 @@ from services.perception.features import (FEATURE_INDEX, FEATURE_NAMES, FEATURE_
                                           LAYOUT_VERSION, TABLE_NORMAL, VELOCITY_SLICE, FeatureExtractor,
                                           Keypoints, gaze_table_intersection, head_normal_from_quat,
                                           tilt_down)
-from shared.config import PerceptionConfig, Settings
-from shared.schemas import Features
+from shared.runtime.config import PerceptionConfig, Settings
+from shared.contract.messages import Features
 
 
 def _kp(t, palm=(0.9, 0.1, 0.2), head=(1.3, 0.0, 0.5), normal=(-1.0, 0.0, 0.0), **kw):

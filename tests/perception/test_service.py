@@ -9,12 +9,12 @@ from scipy.spatial.transform import Rotation
 
 from services.perception.features import FEATURE_SIZE, LAYOUT_VERSION
 from services.perception.service import PerceptionService
-from shared.bus import Bus
-from shared.codec import packb
-from shared.config import Settings
-from shared.markers import CUBE_SIZE
-from shared.schemas import Features, HumanSkeleton, ObjectDetection, StatusRequest
-from shared.service import run_service
+from shared.runtime.bus import Bus
+from shared.contract.codec import packb
+from shared.runtime.config import Settings
+from shared.workcell.markers import CUBE_SIZE
+from shared.contract.messages import Features, HumanSkeleton, ObjectDetection, StatusRequest
+from shared.runtime.service import run_service
 
 QUIET = {"keypoint_noise_m": 0.0, "head_noise_deg": 0.0, "dropout_prob": 0.0, "frame_drop_prob": 0.0,
          "swap_prob": 0.0, "latency_s": 0.0}

@@ -12,8 +12,8 @@ sim_module = pytest.importorskip("services.robot_sim.sim", reason="services/robo
 from services.perception.camera import FACE_MARKER_RADIUS, FACE_MODEL, MarkerKeypointDetector  # noqa: E402
 from services.perception.detection import ObjectDetector  # noqa: E402
 from services.perception.features import head_normal_from_quat  # noqa: E402
-from shared.config import Settings  # noqa: E402
-from shared.markers import CUBE_SIZE  # noqa: E402
+from shared.runtime.config import Settings  # noqa: E402
+from shared.workcell.markers import CUBE_SIZE  # noqa: E402
 
 SETTINGS = Settings()
 GRID = SETTINGS.grid

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from services.planner.kinematics import build_goal_cache
-from shared.config import GridConfig
-from shared.schemas import HumanSkeleton
+from shared.runtime.config import GridConfig
+from shared.contract.messages import HumanSkeleton
 
 
 def reaching_person(palm=(0.70, -0.05, 0.12), elbow=(0.90, -0.12, 0.15), shoulder=(1.10, -0.20, 0.38),

@@ -13,10 +13,10 @@ import pytest
 
 from services.planner.motion import InProcessOmpl, MotionPlanner
 from services.planner.policy import ActionManager
-from shared import arm
-from shared.config import Settings
-from shared.markers import CUBE_SIZE
-from shared.schemas import Heatmap, ObjectDetection
+from shared.workcell import arm
+from shared.runtime.config import Settings
+from shared.workcell.markers import CUBE_SIZE
+from shared.contract.messages import Heatmap, ObjectDetection
 
 sim_module = pytest.importorskip("services.robot_sim.sim")
 executor_module = pytest.importorskip("services.robot_sim.executor")

@@ -6,9 +6,9 @@ import json
 import numpy as np
 
 from services.planner import kinematics as K
-from shared import arm
-from shared.config import GridConfig
-from shared.markers import CUBE_SIZE
+from shared.workcell import arm
+from shared.runtime.config import GridConfig
+from shared.workcell.markers import CUBE_SIZE
 
 
 def test_forward_kinematics_matches_the_mujoco_reference(reference_dir):

@@ -11,8 +11,8 @@ from services.planner.collision import World
 from services.planner.motion import InProcessOmpl, MotionPlanner
 from services.planner.ompl_fallback import OmplWorker
 from services.planner.stomp import StompConfig, quintic_seed
-from shared import arm
-from shared.config import PlannerConfig
+from shared.workcell import arm
+from shared.runtime.config import PlannerConfig
 
 
 def _wall_problem(goals):

@@ -9,9 +9,9 @@ import pytest
 from services.planner.kinematics import tcp_pose
 from services.planner.motion import InProcessOmpl, MotionPlanner, sample
 from services.planner.policy import ActionManager, PolicyThreads
-from shared import arm
-from shared.config import Settings
-from shared.schemas import Heatmap, ObjectDetection, RobotState
+from shared.workcell import arm
+from shared.runtime.config import Settings
+from shared.contract.messages import Heatmap, ObjectDetection, RobotState
 from tests.planner.conftest import reaching_person
 
 
@@ -344,7 +344,7 @@ def test_a_definitive_action_only_targets_a_cube_detected_after_the_last_grasp(g
 
 
 def test_the_simulators_grasp_event_also_marks_the_last_grasp(goals):
-    from shared.schemas import TrialEvent
+    from shared.contract.messages import TrialEvent
 
     m, s = make_manager(goals)
     m.on_trial_event(TrialEvent(t=5.0, event="grasp", source="robot_sim"))

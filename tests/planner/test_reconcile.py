@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from services.planner.motion import sample
-from shared import arm
-from shared.schemas import RobotState, TrialEvent
+from shared.workcell import arm
+from shared.contract.messages import RobotState, TrialEvent
 from tests.planner.conftest import reaching_person
 from tests.planner.test_policy import detection, heatmap, make_manager, trajectories
 
@@ -206,7 +206,7 @@ def test_a_sim_reset_mid_action_drops_all_action_state_and_the_next_plan_starts_
 def test_a_plan_in_flight_when_the_sim_resets_is_discarded(goals):
     from services.planner.motion import InProcessOmpl, MotionPlanner
     from services.planner.policy import ActionManager
-    from shared.config import Settings
+    from shared.runtime.config import Settings
 
     settings = Settings(planner={"ompl_process": False})
     reset = TrialEvent(t=1.05, event="sim_reset", source="robot_sim")

@@ -12,7 +12,7 @@ from services.planner.kinematics import build_goal_cache
 from services.planner.motion import build_world
 from services.robot_sim.person import Person
 from services.robot_sim.world import layout_for
-from shared.config import Settings
+from shared.runtime.config import Settings
 
 
 @pytest.mark.parametrize("participants", [range(0, 100), range(100, 200)], ids=["0-99", "100-199"])

@@ -8,9 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from shared import arm
-from shared.bus import Bus
-from shared.schemas import (Heatmap, ModeRequest, ObjectDetection, PlannerStatus, Reply, RobotState, StatusRequest,
+from shared.workcell import arm
+from shared.runtime.bus import Bus
+from shared.contract.messages import (Heatmap, ModeRequest, ObjectDetection, PlannerStatus, Reply, RobotState, StatusRequest,
                             Trajectory, TrialEvent)
 from tests.conftest import service_process, wait_reply
 

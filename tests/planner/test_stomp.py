@@ -6,7 +6,7 @@ import numpy as np
 from bench.planner import free_traversal_cells, traversal_queries
 from services.planner.collision import World, human_obstacles
 from services.planner.stomp import Stomp, StompConfig, quintic_seed
-from shared import arm
+from shared.workcell import arm
 from tests.planner.conftest import reaching_person
 
 

@@ -11,7 +11,7 @@ import pytest
 from services.perception.detection import CubeFinder
 from services.planner.kinematics import build_goal_cache
 from services.robot_sim.sim import Simulator
-from shared.config import Settings
+from shared.runtime.config import Settings
 
 
 def visible_cells(settings: Settings, offset: tuple[float, float]) -> tuple[int, list[tuple[int, int]]]:

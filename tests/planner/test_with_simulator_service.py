@@ -11,9 +11,9 @@ import time
 import numpy as np
 import pytest
 
-from shared import arm
-from shared.bus import Bus
-from shared.schemas import Heatmap, PlannerStatus, ResetRequest, RobotState, Trajectory, TrialEvent
+from shared.workcell import arm
+from shared.runtime.bus import Bus
+from shared.contract.messages import Heatmap, PlannerStatus, ResetRequest, RobotState, Trajectory, TrialEvent
 from tests.conftest import ROOT, service_env, stop_process, wait_reply
 
 pytest.importorskip("services.robot_sim.sim")

@@ -9,8 +9,8 @@ import pytest
 from services.robot_sim import ik
 from services.robot_sim.executor import joint_move
 from services.robot_sim.sim import Simulator
-from shared import arm, markers
-from shared.config import Settings
+from shared.workcell import arm, markers
+from shared.runtime.config import Settings
 
 
 @pytest.fixture

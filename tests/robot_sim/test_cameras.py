@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from services.robot_sim.sim import Simulator
-from shared.config import Settings
+from shared.runtime.config import Settings
 
 REGULAR = {"hesitate": False, "change": False, "distract": False}
 

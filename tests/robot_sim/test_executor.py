@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from services.robot_sim.executor import Executor, TrajectoryRejected, joint_move, validate
-from shared import arm
-from shared.schemas import Trajectory
-from shared.trajectory import JointCurve
+from shared.workcell import arm
+from shared.contract.messages import Trajectory
+from shared.workcell.trajectory import JointCurve
 
 from .conftest import run_alive
 
@@ -149,7 +149,7 @@ def test_stop_request_decelerates_and_a_new_trajectory_resumes(sim):
 
 def test_lockstep_runs_are_deterministic_given_the_same_inputs():
     from services.robot_sim.sim import Simulator
-    from shared.config import Settings
+    from shared.runtime.config import Settings
 
     runs = []
     for _ in range(2):

@@ -9,8 +9,8 @@ import pytest
 
 from services.robot_sim import ik
 from services.robot_sim.world import build_model
-from shared import arm, markers
-from shared.config import Settings
+from shared.workcell import arm, markers
+from shared.runtime.config import Settings
 
 from .conftest import pick_poses
 

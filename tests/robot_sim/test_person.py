@@ -10,8 +10,8 @@ import pytest
 from services.robot_sim.person import Person, PersonStyle, head_normal
 from services.robot_sim.sim import Simulator
 from services.robot_sim.world import layout_for
-from shared import markers
-from shared.config import Settings
+from shared.workcell import markers
+from shared.runtime.config import Settings
 
 REGULAR = {"hesitate": False, "change": False, "distract": False}
 FRAME = 1.0 / 30.0

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from services.robot_sim.executor import joint_move
-from shared import markers
+from shared.workcell import markers
 
 from .conftest import pick_poses, run_alive, scripted_pick
 
@@ -79,7 +79,7 @@ def test_arm_picks_the_cube_the_person_put_down_and_brings_it_to_ready(sim):
     pos = sim.objects().pos[0]
     assert np.linalg.norm(pos[:2] - sim.grid.cell_center(1, 8)) > 1e-4, "placed with scatter"
     events = scripted_pick(sim, pos[0], pos[1])
-    from shared import arm
+    from shared.workcell import arm
 
     back = joint_move(sim.robot_state().q, arm.READY_Q, sim.t, speed=0.6, gripper=0.0)
     sim.submit_trajectory(back)

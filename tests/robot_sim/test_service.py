@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from services.robot_sim.executor import joint_move
-from shared import arm
-from shared.bus import Bus
-from shared.schemas import (HumanSkeleton, PlacementRequest, ResetRequest, RobotState, StopRequest,
+from shared.workcell import arm
+from shared.runtime.bus import Bus
+from shared.contract.messages import (HumanSkeleton, PlacementRequest, ResetRequest, RobotState, StopRequest,
                             TrialEvent)
 from tests.conftest import service_process, wait_reply
 
@@ -92,7 +92,7 @@ def sim_process_cameras(router_endpoint):
 
 
 def test_both_cameras_publish_rgbd_frames_at_30hz_of_sim_time(settings, sim_process_cameras):
-    from shared.schemas import CameraFrame
+    from shared.contract.messages import CameraFrame
 
     with Bus(settings, "test") as bus:
         base = bus.subscribe_queue(bus.keys.camera("base"), CameraFrame, maxsize=1000)
@@ -114,7 +114,7 @@ def test_both_cameras_publish_rgbd_frames_at_30hz_of_sim_time(settings, sim_proc
 
 
 def test_reset_sets_the_realtime_rate_and_refuses_a_bad_one(settings, sim_process):
-    from shared.schemas import Clock
+    from shared.contract.messages import Clock
 
     with Bus(settings, "test") as bus:
         clocks = bus.subscribe_queue(bus.keys.clock, Clock, maxsize=100000)

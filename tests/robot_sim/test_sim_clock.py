@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from shared.config import Settings
+from shared.runtime.config import Settings
 
 
 def test_steps_of_a_thirtieth_of_a_second_stay_on_a_30hz_clock(sim):

@@ -25,10 +25,10 @@ from typing import Generic, TypeVar
 
 import zenoh
 
-from shared.codec import CodecError
-from shared.config import Settings, ZenohConfig
-from shared.keys import Keys
-from shared.schemas import Message, Reply, SchemaError
+from shared.contract.codec import CodecError
+from shared.runtime.config import Settings, ZenohConfig
+from shared.contract.keys import Keys
+from shared.contract.messages import Message, Reply, SchemaError
 
 log = logging.getLogger("handover.bus")
 

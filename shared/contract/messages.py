@@ -1,7 +1,7 @@
 """Every message that travels on the bus, with encode/decode and validation.
 
 A message is a msgpack map holding ``v`` (its schema version), ``t`` (simulation time, seconds, of the
-input it answers) and its fields; NumPy arrays travel as the codec's array extension (shared/codec.py).
+input it answers) and its fields; NumPy arrays travel as the codec's array extension (shared/contract/codec.py).
 Decoding is defensive: bytes that do not parse, a wrong ``v``, a missing field, a wrong type or shape,
 a non-finite number or an out-of-range value raise `SchemaError` (a subclass of `CodecError`).
 Arrays may also arrive as plain msgpack lists from other tools; they are converted and checked.
@@ -19,7 +19,7 @@ from typing import Any, ClassVar, Literal, TypeVar
 
 import numpy as np
 
-from shared.codec import CodecError, packb, unpackb
+from shared.contract.codec import CodecError, packb, unpackb
 
 M = TypeVar("M", bound="Message")
 

@@ -10,8 +10,8 @@ import threading
 import time
 from typing import Any, Callable
 
-from shared.bus import Bus
-from shared.schemas import Heartbeat
+from shared.runtime.bus import Bus
+from shared.contract.messages import Heartbeat
 
 SERVICES = ("robot_sim", "perception", "intent", "planner", "control")
 

@@ -17,9 +17,9 @@ from typing import Any
 
 from supervisor.xmlrpc import SupervisorTransport
 
-from shared.bus import Bus
-from shared.config import Settings
-from shared.health import SERVICES, HealthMonitor
+from shared.runtime.bus import Bus
+from shared.runtime.config import Settings
+from shared.runtime.health import SERVICES, HealthMonitor
 
 ROOT = Path(__file__).resolve().parents[1]
 SUPERVISOR_CONF = ROOT / "deploy" / "supervisord.conf"

@@ -6,7 +6,7 @@
   handover router   run a loopback Zenoh router in this process (what supervisord runs)
   handover demo     the main job: up, a preemptive and a reactive trial over HTTP, metrics, down
 
-Every command takes --config FILE and --set section.field=value (see shared/config.py).
+Every command takes --config FILE and --set section.field=value (see shared/runtime/config.py).
 """
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ import json
 import sys
 from typing import Sequence
 
-from shared.config import add_config_arguments, settings_from_args
-from shared.stack import Stack
+from shared.runtime.config import add_config_arguments, settings_from_args
+from tools.stack import Stack
 
 
 def _print_health(health: dict) -> None:
@@ -41,7 +41,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     stack = Stack(settings)
 
     if args.command == "router":
-        from shared.router import run_router
+        from tools.router import run_router
         return run_router(settings)
     if args.command == "up":
         stack.up()
@@ -62,7 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _print_health(stack.health())
         return 0
     if args.command == "demo":
-        from shared.demo import run_demo
+        from tools.demo import run_demo
         return run_demo(stack, slots=args.slots)
     return 2
 

@@ -21,10 +21,10 @@ import threading
 import time
 from typing import Any, Sequence
 
-from shared.bus import Bus, Counters
-from shared.config import Settings, load_settings
-from shared.keys import Keys
-from shared.schemas import Heartbeat, Reply, StatusRequest
+from shared.runtime.bus import Bus, Counters
+from shared.runtime.config import Settings, load_settings
+from shared.contract.keys import Keys
+from shared.contract.messages import Heartbeat, Reply, StatusRequest
 
 
 class JsonFormatter(logging.Formatter):

@@ -9,9 +9,9 @@ import logging
 import signal
 import threading
 
-from shared.bus import Bus
-from shared.config import Settings
-from shared.service import setup_logging
+from shared.runtime.bus import Bus
+from shared.runtime.config import Settings
+from shared.runtime.service import setup_logging
 
 
 def run_router(settings: Settings, stop: threading.Event | None = None) -> int:

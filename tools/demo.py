@@ -11,7 +11,7 @@ import time
 
 import httpx
 
-from shared.stack import Stack
+from tools.stack import Stack
 
 
 def _wait(client: httpx.Client, trial_id: int, timeout: float) -> dict:
@@ -34,7 +34,7 @@ def _fmt(v: float | None, unit: str = "s") -> str:
 
 
 def run_demo(stack: Stack, slots: int = 5, participant_seed: int = 1, seed: int = 7) -> int:
-    from shared.cli import _print_health
+    from tools.cli import _print_health
 
     print("starting the stack under supervisord ...", flush=True)
     stack.up()

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared import arm
+from shared.workcell import arm
 
 
 def start_velocity(times: np.ndarray, q: np.ndarray) -> np.ndarray:

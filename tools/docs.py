@@ -1,7 +1,7 @@
-"""Writes docs/messages.md from shared/schemas.py, so the user-facing schema reference never drifts.
+"""Writes docs/messages.md from shared/contract/messages.py, so the user-facing schema reference never drifts.
 
-    python -m shared.schema_docs          # rewrite docs/messages.md
-    python -m shared.schema_docs --check  # exit 1 when docs/messages.md is out of date (a test runs it)
+    python -m tools.docs          # rewrite docs/messages.md
+    python -m tools.docs --check  # exit 1 when docs/messages.md is out of date (a test runs it)
 
 The key table (`STREAMS`) says which key carries which message, who writes it and who reads it.
 """
@@ -12,32 +12,32 @@ import sys
 import typing
 from pathlib import Path
 
-from shared import schemas
-from shared.codec import NDARRAY_EXT
+from shared.contract import messages
+from shared.contract.codec import NDARRAY_EXT
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "messages.md"
 
 #: (key under handover/<workcell>/, message, writer, readers, kind)
-STREAMS: list[tuple[str, type[schemas.Message], str, str, str]] = [
-    ("sim/clock", schemas.Clock, "robot_sim", "any", "stream"),
-    ("sim/robot/state", schemas.RobotState, "robot_sim", "planner, control", "stream, >= 100 Hz"),
-    ("sim/human/skeleton", schemas.HumanSkeleton, "robot_sim (or any tool)", "perception, planner", "stream, 30 Hz"),
-    ("sim/camera/<name>", schemas.CameraFrame, "robot_sim (`base`, `overhead`)", "perception", "stream"),
-    ("sim/objects", schemas.ObjectTruth, "robot_sim", "control (metrics only)", "stream"),
-    ("trial/events", schemas.TrialEvent, "robot_sim", "control, planner", "events"),
-    ("perception/features", schemas.Features, "perception", "intent", "stream, input rate"),
-    ("perception/object", schemas.ObjectDetection, "perception", "planner, control", "events"),
-    ("intent/heatmap", schemas.Heatmap, "intent", "planner, control", "stream, one per feature frame"),
-    ("planner/trajectory", schemas.Trajectory, "planner", "robot_sim", "commands"),
-    ("planner/status", schemas.PlannerStatus, "planner", "control", "events"),
-    ("health/<service>", schemas.Heartbeat, "every service", "control, `handover status`", "stream, 2 Hz"),
+STREAMS: list[tuple[str, type[messages.Message], str, str, str]] = [
+    ("sim/clock", messages.Clock, "robot_sim", "any", "stream"),
+    ("sim/robot/state", messages.RobotState, "robot_sim", "planner, control", "stream, >= 100 Hz"),
+    ("sim/human/skeleton", messages.HumanSkeleton, "robot_sim (or any tool)", "perception, planner", "stream, 30 Hz"),
+    ("sim/camera/<name>", messages.CameraFrame, "robot_sim (`base`, `overhead`)", "perception", "stream"),
+    ("sim/objects", messages.ObjectTruth, "robot_sim", "control (metrics only)", "stream"),
+    ("trial/events", messages.TrialEvent, "robot_sim", "control, planner", "events"),
+    ("perception/features", messages.Features, "perception", "intent", "stream, input rate"),
+    ("perception/object", messages.ObjectDetection, "perception", "planner, control", "events"),
+    ("intent/heatmap", messages.Heatmap, "intent", "planner, control", "stream, one per feature frame"),
+    ("planner/trajectory", messages.Trajectory, "planner", "robot_sim", "commands"),
+    ("planner/status", messages.PlannerStatus, "planner", "control", "events"),
+    ("health/<service>", messages.Heartbeat, "every service", "control, `handover status`", "stream, 2 Hz"),
     ("alive/<service>", None, "every service", "control, `handover status`", "liveliness token"),
-    ("<prefix>/cmd/status", schemas.StatusRequest, "every service (queryable)", "any", "request -> Reply"),
-    ("sim/cmd/reset", schemas.ResetRequest, "robot_sim (queryable)", "control", "request -> Reply"),
-    ("sim/cmd/placement", schemas.PlacementRequest, "robot_sim (queryable)", "control", "request -> Reply"),
-    ("sim/cmd/state", schemas.StatusRequest, "robot_sim (queryable)", "control", "request -> Reply"),
-    ("sim/cmd/stop", schemas.StopRequest, "robot_sim (queryable)", "control", "request -> Reply"),
-    ("planner/cmd/mode", schemas.ModeRequest, "planner (queryable)", "control", "request -> Reply"),
+    ("<prefix>/cmd/status", messages.StatusRequest, "every service (queryable)", "any", "request -> Reply"),
+    ("sim/cmd/reset", messages.ResetRequest, "robot_sim (queryable)", "control", "request -> Reply"),
+    ("sim/cmd/placement", messages.PlacementRequest, "robot_sim (queryable)", "control", "request -> Reply"),
+    ("sim/cmd/state", messages.StatusRequest, "robot_sim (queryable)", "control", "request -> Reply"),
+    ("sim/cmd/stop", messages.StopRequest, "robot_sim (queryable)", "control", "request -> Reply"),
+    ("planner/cmd/mode", messages.ModeRequest, "planner (queryable)", "control", "request -> Reply"),
 ]
 
 
@@ -67,7 +67,7 @@ def render() -> str:
     out = [
         "# Messages and keys",
         "",
-        "Generated from `shared/schemas.py` by `python -m shared.schema_docs`; do not edit by hand.",
+        "Generated from `shared/contract/messages.py` by `python -m tools.docs`; do not edit by hand.",
         "",
         "Every key lives under `handover/<workcell>/` (default workcell `wc0`). Every payload is a msgpack",
         "map with `v` (schema version) and `t` (simulation time in seconds of the input it answers).",
@@ -104,7 +104,7 @@ def render() -> str:
         out.append(f"| `{key}` | {name} | {writer} | {readers} | {kind} |")
     out += ["", "Requests are Zenoh queries whose payload is the request message; the queryable answers",
             "with one [Reply](#reply).", "", "## Schemas", ""]
-    for cls in schemas.ALL_MESSAGES:
+    for cls in messages.ALL_MESSAGES:
         hints = typing.get_type_hints(cls)
         doc = " ".join(line.strip() for line in (cls.__doc__ or "").strip().splitlines() if line.strip())
         out += [f"### {cls.__name__}", "", f"Version {cls.VERSION}. {doc}", "",
@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     text = render()
     if "--check" in argv:
         if not DOC.exists() or DOC.read_text() != text:
-            print(f"{DOC} is out of date: run python -m shared.schema_docs")
+            print(f"{DOC} is out of date: run python -m tools.docs")
             return 1
         return 0
     DOC.parent.mkdir(exist_ok=True)
