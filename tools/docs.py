@@ -1,9 +1,12 @@
-"""Writes docs/messages.md from shared/contract/messages.py, so the user-facing schema reference never drifts.
+"""Writes docs/messages.md from shared/contract/messages.py and the registry, so the user-facing schema
+reference never drifts; also the files tools/keytables.py derives from the registry (the services'
+README key tables, deploy/supervisord.conf).
 
-    python -m tools.docs          # rewrite docs/messages.md
-    python -m tools.docs --check  # exit 1 when docs/messages.md is out of date (a test runs it)
+    python -m tools.docs          # rewrite every generated file that is out of date
+    python -m tools.docs --check  # exit 1 when one is out of date (a test runs it)
 
-The key table (`STREAMS`) says which key carries which message, who writes it and who reads it.
+The key table comes from shared/contract/registry.py: which key carries which message, who writes
+it and who reads it.
 """
 from __future__ import annotations
 
@@ -14,31 +17,9 @@ from pathlib import Path
 
 from shared.contract import messages
 from shared.contract.codec import NDARRAY_EXT
+from tools.keytables import generated_files, messages_key_table
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "messages.md"
-
-#: (key under handover/<workcell>/, message, writer, readers, kind)
-STREAMS: list[tuple[str, type[messages.Message], str, str, str]] = [
-    ("sim/clock", messages.Clock, "robot_sim", "any", "stream"),
-    ("sim/robot/state", messages.RobotState, "robot_sim", "planner, control", "stream, >= 100 Hz"),
-    ("sim/human/skeleton", messages.HumanSkeleton, "robot_sim (or any tool)", "perception, planner", "stream, 30 Hz"),
-    ("sim/camera/<name>", messages.CameraFrame, "robot_sim (`base`, `overhead`)", "perception", "stream"),
-    ("sim/objects", messages.ObjectTruth, "robot_sim", "control (metrics only)", "stream"),
-    ("trial/events", messages.TrialEvent, "robot_sim", "control, planner", "events"),
-    ("perception/features", messages.Features, "perception", "intent", "stream, input rate"),
-    ("perception/object", messages.ObjectDetection, "perception", "planner, control", "events"),
-    ("intent/heatmap", messages.Heatmap, "intent", "planner, control", "stream, one per feature frame"),
-    ("planner/trajectory", messages.Trajectory, "planner", "robot_sim", "commands"),
-    ("planner/status", messages.PlannerStatus, "planner", "control", "events"),
-    ("health/<service>", messages.Heartbeat, "every service", "control, `handover status`", "stream, 2 Hz"),
-    ("alive/<service>", None, "every service", "control, `handover status`", "liveliness token"),
-    ("<prefix>/cmd/status", messages.StatusRequest, "every service (queryable)", "any", "request -> Reply"),
-    ("sim/cmd/reset", messages.ResetRequest, "robot_sim (queryable)", "control", "request -> Reply"),
-    ("sim/cmd/placement", messages.PlacementRequest, "robot_sim (queryable)", "control", "request -> Reply"),
-    ("sim/cmd/state", messages.StatusRequest, "robot_sim (queryable)", "control", "request -> Reply"),
-    ("sim/cmd/stop", messages.StopRequest, "robot_sim (queryable)", "control", "request -> Reply"),
-    ("planner/cmd/mode", messages.ModeRequest, "planner (queryable)", "control", "request -> Reply"),
-]
 
 
 def _type_name(hint: typing.Any) -> str:
@@ -96,12 +77,8 @@ def render() -> str:
         "",
         "## Keys",
         "",
-        "| key (under `handover/<workcell>/`) | message | written by | read by | kind |",
-        "|---|---|---|---|---|",
+        *messages_key_table(),
     ]
-    for key, msg, writer, readers, kind in STREAMS:
-        name = f"[{msg.__name__}](#{msg.__name__.lower()})" if msg else "-"
-        out.append(f"| `{key}` | {name} | {writer} | {readers} | {kind} |")
     out += ["", "Requests are Zenoh queries whose payload is the request message; the queryable answers",
             "with one [Reply](#reply).", "", "## Schemas", ""]
     for cls in messages.ALL_MESSAGES:
@@ -125,15 +102,16 @@ def render() -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    text = render()
+    files = {DOC: render(), **generated_files()}
     if "--check" in argv:
-        if not DOC.exists() or DOC.read_text() != text:
-            print(f"{DOC} is out of date: run python -m tools.docs")
-            return 1
-        return 0
-    DOC.parent.mkdir(exist_ok=True)
-    DOC.write_text(text)
-    print(f"wrote {DOC}")
+        stale = [path for path, text in files.items() if not path.exists() or path.read_text() != text]
+        for path in stale:
+            print(f"{path} is out of date: run python -m tools.docs")
+        return 1 if stale else 0
+    for path, text in files.items():
+        if not path.exists() or path.read_text() != text:
+            path.write_text(text)
+            print(f"wrote {path}")
     return 0
 
 

@@ -19,11 +19,12 @@ from supervisor.xmlrpc import SupervisorTransport
 
 from shared.runtime.bus import Bus
 from shared.runtime.config import Settings
-from shared.runtime.health import SERVICES, HealthMonitor
+from shared.contract.registry import SERVICES
+from shared.runtime.health import HealthMonitor
 
 ROOT = Path(__file__).resolve().parents[1]
 SUPERVISOR_CONF = ROOT / "deploy" / "supervisord.conf"
-PROGRAMS = ("router", *SERVICES)
+PROGRAMS = tuple(s.name for s in SERVICES)
 
 
 @dataclass

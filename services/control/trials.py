@@ -23,13 +23,13 @@ import numpy as np
 
 from services.control.metrics import PlacementLog, placement_metrics
 from services.control.store import Store
+from shared.contract.registry import CRITICAL_SERVICES
 from shared.runtime.config import GridConfig
 from shared.contract.messages import ObjectDetection, ObjectTruth, PlannerStatus, RobotState, TrialEvent
 
 log = logging.getLogger("handover.control.trials")
 
 #: services whose loss fails a running trial
-CRITICAL_SERVICES = ("robot_sim", "perception", "intent", "planner")
 
 
 @dataclass

@@ -1,127 +1,84 @@
-"""The Zenoh key space: every key of the system is built here from the workcell name.
+"""The Zenoh key space: every key of one workcell, built from the registry (shared/contract/registry.py).
 
-All keys live under ``handover/<workcell>/``; docs/keys.md is the table users read. No other module
-spells a key literally.
+All keys live under ``handover/<workcell>/``. Each `Stream` of the registry becomes an attribute of
+`Keys` with the stream's name: a property when its key has no parameter (``keys.heatmap``), a method
+taking the parameters in order when it has (``keys.camera("base")``, ``keys.heartbeat("planner")``).
+No other module spells a key literally.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+from shared.contract.registry import STREAMS, Stream, prefix_of
+
 ROOT = "handover"
 
-#: the key prefix of each service's own keys (robot_sim publishes under ``sim/``)
-SERVICE_PREFIX = {
-    "robot_sim": "sim",
-    "perception": "perception",
-    "intent": "intent",
-    "planner": "planner",
-    "control": "control",
-    "router": "router",
-}
+
+def _check_chunk(chunk: str) -> str:
+    if not chunk or chunk.startswith("@") or any(c in chunk for c in "*$?#/"):
+        raise ValueError(f"invalid key chunk {chunk!r}")
+    return chunk
 
 
 @dataclass(frozen=True)
 class Keys:
-    """Every key of one workcell."""
+    """Every key of one workcell; the per-stream attributes are added from the registry below."""
 
     workcell: str = "wc0"
 
-    def _k(self, *parts: str) -> str:
-        for p in parts:
-            if not p or p.startswith("@") or any(c in p for c in "*$?#"):
-                raise ValueError(f"invalid key chunk {p!r}")
-        return "/".join((ROOT, self.workcell, *parts))
+    def __post_init__(self) -> None:
+        _check_chunk(self.workcell)
 
-    # ---- streams ----
+    def key(self, stream_name: str, *args: str) -> str:
+        """The key of ``stream_name`` with its parameters filled in, in order."""
+        return self._build(_STREAMS[stream_name], args)
+
+    def pattern(self, stream_name: str) -> str:
+        """A key expression matching every key of ``stream_name`` (its parameters as ``*``)."""
+        s = _STREAMS[stream_name]
+        chunks = ["*" if c.startswith("{") else c for c in s.key.split("/")]
+        return "/".join((ROOT, self.workcell, *chunks))
+
+    def _build(self, s: Stream, args: tuple[str, ...]) -> str:
+        if len(args) != len(s.params):
+            raise TypeError(f"key {s.name!r} takes {len(s.params)} parameter(s) {s.params}, got {len(args)}")
+        values = dict(zip(s.params, args))
+        if "prefix" in values:  # under the service's own prefix; a service outside the registry uses its name
+            values["prefix"] = prefix_of(values["prefix"])
+        chunks = [values[c[1:-1]] if c.startswith("{") else c for c in s.key.split("/")]
+        return "/".join((ROOT, self.workcell, *(_check_chunk(c) for c in chunks)))
+
     @property
     def all(self) -> str:
         return f"{ROOT}/{self.workcell}/**"
 
     @property
-    def clock(self) -> str:
-        return self._k("sim", "clock")
-
-    @property
-    def robot_state(self) -> str:
-        return self._k("sim", "robot", "state")
-
-    @property
-    def skeleton(self) -> str:
-        return self._k("sim", "human", "skeleton")
-
-    def camera(self, name: str) -> str:
-        return self._k("sim", "camera", name)
-
-    @property
-    def objects(self) -> str:
-        return self._k("sim", "objects")
-
-    @property
-    def features(self) -> str:
-        return self._k("perception", "features")
-
-    @property
-    def object_detection(self) -> str:
-        return self._k("perception", "object")
-
-    @property
-    def heatmap(self) -> str:
-        return self._k("intent", "heatmap")
-
-    @property
-    def trajectory(self) -> str:
-        return self._k("planner", "trajectory")
-
-    @property
-    def planner_status(self) -> str:
-        return self._k("planner", "status")
-
-    @property
-    def trial_events(self) -> str:
-        return self._k("trial", "events")
-
-    # ---- commands (queryables) ----
-    def command(self, service: str, name: str) -> str:
-        return self._k(SERVICE_PREFIX.get(service, service), "cmd", name)
-
-    def status(self, service: str) -> str:
-        return self.command(service, "status")
-
-    @property
-    def sim_reset(self) -> str:
-        return self.command("robot_sim", "reset")
-
-    @property
-    def sim_placement(self) -> str:
-        return self.command("robot_sim", "placement")
-
-    @property
-    def sim_state(self) -> str:
-        return self.command("robot_sim", "state")
-
-    @property
-    def sim_stop(self) -> str:
-        return self.command("robot_sim", "stop")
-
-    @property
-    def planner_mode(self) -> str:
-        return self.command("planner", "mode")
-
-    # ---- health ----
-    def alive(self, service: str) -> str:
-        return self._k("alive", service)
-
-    @property
     def alive_all(self) -> str:
-        return f"{ROOT}/{self.workcell}/alive/*"
-
-    def heartbeat(self, service: str) -> str:
-        return self._k("health", service)
+        return self.pattern("alive")
 
     @property
     def heartbeat_all(self) -> str:
-        return f"{ROOT}/{self.workcell}/health/*"
+        return self.pattern("heartbeat")
 
-    # ---- benchmarks ----
-    def bench(self, name: str) -> str:
-        return self._k("bench", name)
+
+_STREAMS: dict[str, Stream] = {s.name: s for s in STREAMS}
+
+
+def _accessor(s: Stream):
+    if not s.params:
+        def get(self: Keys) -> str:
+            return self._build(s, ())
+        get.__doc__ = f"``{s.key}``: {s.writes}"
+        return property(get)
+
+    def build(self: Keys, *args: str) -> str:
+        return self._build(s, args)
+    build.__name__ = s.name
+    build.__doc__ = f"``{s.key}``: {s.writes}"
+    return build
+
+
+for _s in STREAMS:
+    if hasattr(Keys, _s.name):
+        raise RuntimeError(f"stream name {_s.name!r} clashes with a Keys attribute")
+    setattr(Keys, _s.name, _accessor(_s))

@@ -10,10 +10,10 @@ import threading
 import time
 from typing import Any, Callable
 
+from shared.contract.registry import SERVICE_NAMES
 from shared.runtime.bus import Bus
 from shared.contract.messages import Heartbeat
 
-SERVICES = ("robot_sim", "perception", "intent", "planner", "control")
 
 
 class HealthMonitor:
@@ -41,7 +41,7 @@ class HealthMonitor:
     def snapshot(self) -> dict[str, dict[str, Any]]:
         now = time.time()
         with self._lock:
-            names = ["router", *SERVICES, *sorted(set(self._beats) - set(SERVICES))]
+            names = ["router", *SERVICE_NAMES, *sorted(set(self._beats) - set(SERVICE_NAMES))]
             out = {}
             for name in names:
                 hb = self._beats.get(name)

@@ -11,7 +11,8 @@ import msgpack
 import pytest
 
 from shared.contract.keys import Keys
-from tools.stack import PROGRAMS, SERVICES
+from shared.contract.registry import SERVICE_NAMES
+from tools.stack import PROGRAMS
 
 from tests.conftest import ROOT, free_port, running_stack, stop_process
 
@@ -43,7 +44,7 @@ def test_up_starts_every_program_and_each_service_is_healthy(stack):
     states = stack.program_states()
     assert set(states) == set(PROGRAMS) and set(states.values()) == {"RUNNING"}
     health = stack.health()
-    for name in SERVICES:
+    for name in SERVICE_NAMES:
         assert health[name]["alive"], name
         assert health[name]["heartbeat_age_s"] < 2.0, name
 
@@ -84,7 +85,7 @@ def test_a_third_party_zenoh_client_reads_project_topics_with_plain_msgpack(stac
     assert line.strip(), "zenoh-cli printed nothing"
     payload = base64.b64decode(line.strip().split()[-1])
     beat = msgpack.unpackb(payload)
-    assert beat["v"] == 1 and beat["service"] in SERVICES and "counters" in beat
+    assert beat["v"] == 1 and beat["service"] in SERVICE_NAMES and "counters" in beat
 
 
 def test_handover_up_then_down_leaves_no_process_of_the_project_behind(tmp_path):
