@@ -143,7 +143,7 @@ def generate(spec: DatasetSpec, settings: Settings | None = None, progress: bool
             trajs.append(record_placement(settings, participant, placement_seed=j, cell=cell,
                                           sensing_seed=sensing_seed, t_request=t_request, perception=perception))
     bar.close()
-    from services.perception.features import FEATURE_NAMES, LAYOUT_VERSION
+    from shared.contract.features import FEATURE_NAMES, LAYOUT_VERSION
 
     meta = {
         "generator": "services.intent.dataset", "version": GENERATOR_VERSION, "seed": spec.seed,

@@ -23,7 +23,7 @@ import torch
 
 from services.intent.checkpoint import Checkpoint, find_checkpoint
 from services.intent.labels import WeightedPrediction
-from services.perception.features import FEATURE_INDEX
+from shared.contract.features import FEATURE_INDEX
 from shared.runtime.config import Settings
 from shared.contract.messages import Features, Heatmap
 

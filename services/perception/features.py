@@ -1,7 +1,7 @@
 """The paper's feature vector (Sec. III-B) from one keypoint measurement per frame; no Zenoh here.
 
-Layout version 1 (``LAYOUT_VERSION``), ``FEATURE_SIZE`` = 34 float32 entries, world (= robot base)
-frame, metres, seconds; README.md of this service is the user-facing table:
+The layout (which entry is what) is part of the contract: shared/contract/features.py; README.md of
+this service is the user-facing table. In short:
 
 ====  =================  ====================================================  =========
 idx   name               meaning                                               unit
@@ -32,36 +32,8 @@ import numpy as np
 
 from shared.workcell.arm import quat_to_mat
 from shared.runtime.config import PerceptionConfig, Settings
+from shared.contract.features import FEATURE_SIZE, GROUP_SLICE, GROUPS, LAYOUT_VERSION, VELOCITY_SLICE
 from shared.contract.messages import Features
-
-LAYOUT_VERSION = 1
-
-#: the position groups of the vector, in order, with their sizes
-GROUPS: tuple[tuple[str, int], ...] = (
-    ("palm", 3), ("elbow", 3), ("shoulder", 3), ("head", 3), ("normal", 3), ("psi", 2),
-)
-_AXES = "xyz"
-POSITION_NAMES: tuple[str, ...] = tuple(f"{g}.{_AXES[k]}" for g, n in GROUPS for k in range(n))
-VELOCITY_NAMES: tuple[str, ...] = tuple(f"d_{name}" for name in POSITION_NAMES)
-#: every entry's name, index = position in the vector
-FEATURE_NAMES: tuple[str, ...] = POSITION_NAMES + VELOCITY_NAMES
-FEATURE_INDEX: dict[str, int] = {name: k for k, name in enumerate(FEATURE_NAMES)}
-N_POSITION = len(POSITION_NAMES)  # 17
-FEATURE_SIZE = len(FEATURE_NAMES)  # 34
-
-
-def _group_slices() -> dict[str, slice]:
-    out, k = {}, 0
-    for g, n in GROUPS:
-        out[g] = slice(k, k + n)
-        k += n
-    return out
-
-
-#: slice of each group's position entries; its velocity is at the same slice + N_POSITION
-GROUP_SLICE: dict[str, slice] = _group_slices()
-VELOCITY_SLICE: dict[str, slice] = {g: slice(s.start + N_POSITION, s.stop + N_POSITION)
-                                    for g, s in GROUP_SLICE.items()}
 
 TABLE_NORMAL = np.array([0.0, 0.0, 1.0])
 

@@ -6,7 +6,7 @@ from services.intent.checkpoint import DEFAULT_CHECKPOINT, Checkpoint, find_chec
 from services.intent.data import split_participants
 from services.intent.dataset import DATASETS, generate, participant_ids
 from services.intent.evaluate import evaluate_model
-from services.perception.features import FEATURE_SIZE, LAYOUT_VERSION
+from shared.contract.features import FEATURE_SIZE, LAYOUT_VERSION
 
 torch.set_num_threads(1)
 

@@ -5,10 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from services.perception.features import (FEATURE_INDEX, FEATURE_NAMES, FEATURE_SIZE, GROUP_SLICE,
-                                          LAYOUT_VERSION, TABLE_NORMAL, VELOCITY_SLICE, FeatureExtractor,
-                                          Keypoints, gaze_table_intersection, head_normal_from_quat,
-                                          tilt_down)
+from services.perception.features import TABLE_NORMAL, FeatureExtractor, Keypoints, gaze_table_intersection, head_normal_from_quat, tilt_down
+from shared.contract.features import FEATURE_INDEX, FEATURE_NAMES, FEATURE_SIZE, GROUP_SLICE, LAYOUT_VERSION, VELOCITY_SLICE
 from shared.runtime.config import PerceptionConfig, Settings
 from shared.contract.messages import Features
 

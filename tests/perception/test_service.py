@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from services.perception.features import FEATURE_SIZE, LAYOUT_VERSION
+from shared.contract.features import FEATURE_SIZE, LAYOUT_VERSION
 from services.perception.service import PerceptionService
 from shared.runtime.bus import Bus
 from shared.contract.codec import packb
