@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.workcell.arm import quat_to_mat
+from shared.workcell.geometry import x_axis
 from shared.runtime.config import PerceptionConfig, Settings
 from shared.contract.features import FEATURE_SIZE, GROUP_SLICE, GROUPS, LAYOUT_VERSION, VELOCITY_SLICE
 from shared.contract.messages import Features
@@ -58,8 +58,7 @@ class Keypoints:
 
 def head_normal_from_quat(q: np.ndarray) -> np.ndarray:
     """The head normal: the +x axis of the head frame given as a w x y z quaternion."""
-    q = np.asarray(q, dtype=float)
-    return quat_to_mat(q / np.linalg.norm(q))[:, 0]
+    return x_axis(q)
 
 
 def tilt_down(normal: np.ndarray, tilt_deg: float, up: np.ndarray = TABLE_NORMAL) -> np.ndarray | None:

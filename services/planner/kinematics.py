@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.workcell import arm
+from shared.workcell.geometry import normalised_quat, quat_to_mat
 from shared.runtime.config import GridConfig
 from shared.workcell.markers import CUBE_SIZE
 
@@ -24,13 +25,13 @@ UPPER = arm.UPPER
 
 def _link_constants() -> tuple[np.ndarray, np.ndarray]:
     pos = np.array([link.pos for link in arm.CHAIN], dtype=float)
-    rot = np.stack([arm.quat_to_mat(arm.normalised_quat(link.quat)) for link in arm.CHAIN])
+    rot = np.stack([quat_to_mat(normalised_quat(link.quat)) for link in arm.CHAIN])
     return pos, rot
 
 
 _POS, _ROT = _link_constants()
 _FLANGE_POS = np.array(arm.FLANGE_POS, dtype=float)
-_FLANGE_ROT = arm.quat_to_mat(arm.normalised_quat(arm.FLANGE_QUAT))
+_FLANGE_ROT = quat_to_mat(normalised_quat(arm.FLANGE_QUAT))
 
 
 def link_frames(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from shared.workcell import arm, markers
+from shared.workcell.geometry import normalised_quat
 from shared.runtime.config import Settings
 
 # masses/inertias of the Menagerie model: (mass, pos, quat, diaginertia) per body
@@ -251,7 +252,7 @@ def build_spec(settings: Settings) -> mujoco.MjSpec:
           material="robot_dark", contype=0, conaffinity=0)
     parent = base
     for k, link in enumerate(arm.CHAIN):
-        body = parent.add_body(name=link.name, pos=list(link.pos), quat=list(arm.normalised_quat(link.quat)))
+        body = parent.add_body(name=link.name, pos=list(link.pos), quat=list(normalised_quat(link.quat)))
         body.gravcomp = 1.0
         _set_inertial(body, link.name)
         j = body.add_joint(name=link.joint, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1],
@@ -323,7 +324,7 @@ def _set_inertial(body, name: str) -> None:
     mass, ipos, iquat, diag = _INERTIALS[name]
     body.mass = mass
     body.ipos = list(ipos)
-    body.iquat = list(arm.normalised_quat(iquat))
+    body.iquat = list(normalised_quat(iquat))
     body.inertia = list(diag)
     body.explicitinertial = True
 

@@ -61,21 +61,6 @@ MAX_EFFORT = np.array([link.max_effort for link in CHAIN])
 DOF = len(JOINT_NAMES)
 
 
-def normalised_quat(q: tuple[float, float, float, float]) -> np.ndarray:
-    arr = np.asarray(q, dtype=float)
-    return arr / np.linalg.norm(arr)
-
-
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a unit quaternion w x y z."""
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def within_limits(q: np.ndarray, margin: float = 0.0) -> bool:
     q = np.asarray(q)
     return bool(np.all(q >= LOWER + margin) and np.all(q <= UPPER - margin))
