@@ -1,13 +1,11 @@
 """The intent service: a thin Zenoh wrapper around `IntentPredictor`.
 
 Reads ``perception/features`` (Features), writes ``intent/heatmap`` (Heatmap: p, p_bar, p_hat, cell),
-one heatmap per feature frame, stamped with the frame's ``t``. The Zenoh callback only enqueues;
-the service loop runs the model, so a slow frame never blocks Zenoh's threads.
+one heatmap per feature frame, stamped with the frame's ``t``. The Zenoh callback only enqueues
+(the service's inbox); the service thread runs the model, so a slow frame never blocks Zenoh's threads.
 """
 from __future__ import annotations
 
-import queue
-import threading
 import time
 from typing import Any
 
@@ -25,7 +23,6 @@ class IntentService(Service):
     def __init__(self, settings, predictor: IntentPredictor | None = None) -> None:
         super().__init__(settings)
         self.predictor = predictor
-        self.queue: queue.Queue[Features] | None = None
         self.last_latency_ms = 0.0
 
     def start(self, bus: Bus) -> None:
@@ -33,16 +30,7 @@ class IntentService(Service):
         if self.predictor is None:  # a missing or mismatched checkpoint fails the start, logged
             self.predictor = IntentPredictor(self.settings)
         self.pub = bus.publisher(self.keys.heatmap)
-        self.queue = bus.subscribe_queue(self.keys.features, Features, maxsize=256)
-
-    def run(self, stop: threading.Event) -> None:
-        assert self.queue is not None
-        while not stop.is_set():
-            try:
-                msg = self.queue.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            self.handle(msg)
+        self.on(bus, self.keys.features, Features, self.handle)
 
     def handle(self, msg: Features) -> None:
         t0 = time.perf_counter()

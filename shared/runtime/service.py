@@ -2,7 +2,10 @@
 
 A service subclasses `Service`, declares its subscriptions in `start(bus)`, optionally runs a loop in
 `run(stop)` that returns promptly once ``stop`` is set, releases its resources in `shutdown()` and
-reports itself in `status()`. `run_service` does the rest the same way for all of them:
+reports itself in `status()`. Inputs that need real work (inference, planning, rendering) are
+declared with `Service.on(bus, key, type, handler)`: the Zenoh callback only puts the message into
+the service's one `Inbox`, and the default `run` drains it on the service's own thread, in arrival
+order across keys. `run_service` does the rest the same way for all of them:
 
 - JSON-lines logging on stderr (one object per line: time, level, service, logger, message);
 - SIGTERM / SIGINT set the stop event; the bus is closed in a ``finally`` so the process always
@@ -15,11 +18,12 @@ from __future__ import annotations
 
 import json
 import logging
+import queue
 import signal
 import sys
 import threading
 import time
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from shared.runtime.bus import Bus, Counters
 from shared.runtime.config import Settings, load_settings
@@ -53,11 +57,55 @@ def setup_logging(service: str, level: str = "INFO") -> None:
     root.setLevel(level)
 
 
+class Inbox:
+    """Messages of several subscriptions, in arrival order, for one worker thread.
+
+    Zenoh's own channel handlers (FIFO, ring) are per subscriber, with no timed receive and no way
+    to wait on several at once; a worker that serves several keys in arrival order and returns
+    promptly at shutdown needs one merged queue, which is this. When it is full the oldest message
+    is dropped and counted (``inbox_overflow``): a worker that falls behind sees the newest inputs.
+    """
+
+    def __init__(self, counters: Counters, log: logging.Logger, maxsize: int = 256) -> None:
+        self._q: queue.Queue[tuple[Callable[[Any], None], Any]] = queue.Queue(maxsize=maxsize)
+        self._counters, self._log = counters, log
+
+    def put(self, handler: Callable[[Any], None], msg: Any) -> None:
+        while True:
+            try:
+                self._q.put_nowait((handler, msg))
+                return
+            except queue.Full:
+                try:
+                    self._q.get_nowait()
+                    self._counters.inc("inbox_overflow")
+                except queue.Empty:
+                    pass
+
+    def drain(self, stop: threading.Event, poll_s: float = 0.1) -> None:
+        """Handle messages until ``stop``; a handler that raises is logged and counted, never fatal."""
+        while not stop.is_set():
+            try:
+                handler, msg = self._q.get(timeout=poll_s)
+            except queue.Empty:
+                continue
+            try:
+                handler(msg)
+            except Exception:
+                self._counters.inc("processing_errors")
+                self._log.exception("handling a %s (t=%s) failed; skipped", type(msg).__name__,
+                                    getattr(msg, "t", "?"))
+
+    def qsize(self) -> int:
+        return self._q.qsize()
+
+
 class Service:
     """Base of every service: override `start`, `run`, `shutdown` and `status` as needed."""
 
     name: str = "service"
     placeholder: bool = False
+    inbox_size: int = 256
 
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
@@ -66,13 +114,18 @@ class Service:
         self.log = logging.getLogger(f"handover.{self.name}")
         self.bus: Bus | None = None
         self.started_wall = time.time()
+        self.inbox = Inbox(self.counters, self.log, self.inbox_size)
+
+    def on(self, bus: Bus, key: str, msg_type: type, handler: Callable[[Any], None]) -> None:
+        """Subscribe ``key``: every valid message is handled by ``handler`` on the service's thread."""
+        bus.subscribe(key, msg_type, lambda msg: self.inbox.put(handler, msg))
 
     def start(self, bus: Bus) -> None:
         """Declare subscribers, publishers and queryables."""
 
     def run(self, stop: threading.Event) -> None:
-        """The service's main loop; must return soon after ``stop`` is set."""
-        stop.wait()
+        """The service's main loop; must return soon after ``stop`` is set. By default: the inbox."""
+        self.inbox.drain(stop)
 
     def shutdown(self) -> None:
         """Release what the service holds (renderers, threads); the bus is closed afterwards."""
