@@ -92,7 +92,7 @@ def summarise(rows: list[dict]) -> dict:
 def action_timings(seed: int, n: int = 30) -> dict:
     """Planning wall time of whole actions from the ready pose: predictive, definitive, return."""
     from services.planner.motion import InProcessOmpl, MotionPlanner
-    from services.planner.policy import ActionManager
+    from services.planner.manager import ActionManager
     from shared.workcell import arm
     from shared.runtime.config import Settings
     from shared.contract.messages import Heatmap, ObjectDetection, RobotState

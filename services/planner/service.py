@@ -1,4 +1,4 @@
-"""The planner service: a thin Zenoh wrapper around the policy threads (services/planner/policy.py).
+"""The planner service: a thin Zenoh wrapper around the policy threads (services/planner/runtime.py).
 
 Reads heatmaps, object detections, robot state, the person's skeleton and the trial events the
 manager acts on (rejections of our trajectories, simulator resets); publishes trajectories and
@@ -10,7 +10,9 @@ import threading
 from typing import Any
 
 from services.planner.motion import MotionPlanner, make_ompl
-from services.planner.policy import ActionManager, Output, PolicyThreads
+from services.planner.actions import Output
+from services.planner.manager import ActionManager
+from services.planner.runtime import PolicyThreads
 from shared.runtime.bus import Bus
 from shared.contract.messages import HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, Reply, RobotState, TrialEvent
 from shared.runtime.service import Service

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from services.planner.motion import InProcessOmpl, MotionPlanner
-from services.planner.policy import ActionManager
+from services.planner.manager import ActionManager
 from shared.workcell import arm
 from shared.runtime.config import Settings
 from shared.workcell.markers import CUBE_SIZE

@@ -8,7 +8,8 @@ import pytest
 
 from services.planner.kinematics import tcp_pose
 from services.planner.motion import InProcessOmpl, MotionPlanner, sample
-from services.planner.policy import ActionManager, PolicyThreads
+from services.planner.manager import ActionManager
+from services.planner.runtime import PolicyThreads
 from shared.workcell import arm
 from shared.runtime.config import Settings
 from shared.contract.messages import Heatmap, ObjectDetection, RobotState

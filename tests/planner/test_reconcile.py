@@ -205,7 +205,7 @@ def test_a_sim_reset_mid_action_drops_all_action_state_and_the_next_plan_starts_
 
 def test_a_plan_in_flight_when_the_sim_resets_is_discarded(goals):
     from services.planner.motion import InProcessOmpl, MotionPlanner
-    from services.planner.policy import ActionManager
+    from services.planner.manager import ActionManager
     from shared.runtime.config import Settings
 
     settings = Settings(planner={"ompl_process": False})

@@ -1,0 +1,147 @@
+"""The paper's two algorithms as decisions over the shared state (the caller holds the lock).
+
+- `Predictive` is Algorithm 1 (predictive node): when p_hat > gamma and no object is known, move
+  to the traversal pose above argmax(p_bar); a running predictive goal is replaced only if the new
+  cell is outside the tolerance (``tol_x_cells`` x ``tol_y_cells``).
+- `Definitive` is Algorithm 2 (definitive node): the object is known -> definitive action
+  (traversal to the true cell, pre-grasp, grasp, gripper closes, lift). If the running predictive
+  goal is within tolerance it is finished and the definitive motion continues from its end (the
+  published trajectory is the remainder of the running one followed by the new stages, so nothing
+  stops or jumps); otherwise it is preempted from the state the arm will have ``start_latency_s``
+  after the detection, with that velocity.
+
+No stop-and-go storms - the hysteresis, all on sim time:
+1. the paper's tolerance: a new predictive cell within tol of the running goal changes nothing;
+2. persistence: a different cell must be the argmax (with p_hat > gamma) in ``persist``
+   consecutive heatmaps before it may preempt;
+3. dwell: at least ``dwell_s`` between two predictive trajectories;
+4. re-arming: after an object is handled, predictive actions wait until p_hat falls to gamma or
+   below (or a heatmap of a new placement_id arrives), so the last reach cannot send the arm back;
+5. abandoning (sequencing.py): a predictive action that arrived, with no object found and no
+   heatmap above gamma for ``predictive_abandon_s``, returns to ready.
+Definitive actions bypass 2 and 3: the detected position is the truth.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from services.planner.actions import Decision, Stage
+from services.planner.commit import Committer
+from services.planner.kinematics import GoalCache, solve_ik, top_down_rotation
+from services.planner.state import PolicyState
+from shared.contract.messages import Heatmap, ObjectDetection
+from shared.runtime.config import GridConfig, PlannerConfig
+
+
+def within_tolerance(cfg: PlannerConfig, a, b) -> bool:
+    return abs(a[0] - b[0]) <= cfg.tol_x_cells and abs(a[1] - b[1]) <= cfg.tol_y_cells
+
+
+class Predictive:
+    """Algorithm 1: a heatmap -> maybe a predictive decision."""
+
+    def __init__(self, state: PolicyState, cfg: PlannerConfig, goals: GoalCache, commit: Committer) -> None:
+        self.s, self.cfg, self.goals, self.commit = state, cfg, goals, commit
+
+    def on_heatmap(self, msg: Heatmap) -> Decision | None:
+        s, cfg = self.s, self.cfg
+        if msg.p_hat > cfg.gamma:
+            s.last_confident_t = msg.t
+        if s.halted:
+            return None
+        if not s.armed:
+            if msg.p_hat <= cfg.gamma or (msg.placement_id is not None and msg.placement_id != s.handled_placement):
+                s.armed = True
+            else:
+                return None
+        # never while an object is handled: holding it, on the way to the bin or back to ready
+        if s.object_pos is not None or s.busy in ("definitive", "return") or s.definitive_pending \
+                or s.return_pending or (s.robot is not None and s.robot.holding):
+            return None
+        if s.active is not None and s.active.kind != "predictive":
+            return None
+        if msg.p_hat <= cfg.gamma:
+            s.candidate = (None, 0)
+            return None
+        if msg.t - s.dropped_t < cfg.retry_s:
+            return None  # bounds the rate of replans when the simulator keeps refusing them
+        cell = [int(msg.cell[0]), int(msg.cell[1])]
+        running = s.active.goal_cell if s.active is not None else None
+        if s.busy == "predictive" and s.pending_goal is not None:
+            running = s.pending_goal
+        if running is not None and within_tolerance(cfg, running, cell):
+            s.candidate = (None, 0)
+            return None
+        # hysteresis: persistence and dwell (module docstring)
+        same = s.candidate[0] == cell
+        s.candidate = (cell, s.candidate[1] + 1 if same else 1)
+        if running is not None and (s.candidate[1] < cfg.persist or msg.t - s.last_predictive_t < cfg.dwell_s):
+            return None
+        if not self.goals.ok["traverse"][cell[0], cell[1]]:
+            s.count("unreachable_cell")
+            return None
+        stages = [Stage("traversal", self.goals.goal("traverse", cell), 1.0)]
+        d = self.commit.decide("predictive", cell, stages, msg.t, msg.p_hat,
+                               "preempt predictive" if running is not None else "predictive")
+        s.last_predictive_t = msg.t
+        return d
+
+
+class Definitive:
+    """Algorithm 2: a detection of a new cube -> the definitive decision."""
+
+    def __init__(self, state: PolicyState, cfg: PlannerConfig, grid: GridConfig, goals: GoalCache,
+                 commit: Committer) -> None:
+        self.s, self.cfg, self.grid, self.goals, self.commit = state, cfg, grid, goals, commit
+
+    def new_object(self, msg: ObjectDetection) -> bool:
+        """Whether the detection is a new cube to pick (then it is the object being handled)."""
+        s = self.s
+        if not msg.detected:
+            if s.active is None or s.active.kind == "predictive":
+                s.object_pos = None
+            s.handled_pos = None
+            return False
+        pos = np.asarray(msg.pos, float)
+        if s.object_pos is not None or s.halted:
+            return False  # this object is already being handled, or the robot was stopped
+        if msg.t <= max(s.last_grasp_t, s.reset_t):
+            s.count("stale_detections")  # seen before the last grasp (or reset): not a new cube
+            return False
+        if s.handled_pos is not None and msg.event != "detected" \
+                and np.linalg.norm(pos[:2] - s.handled_pos[:2]) < 0.03:
+            return False  # the cube we already took (a stale update)
+        cell = list(msg.cell) if msg.cell is not None else None
+        if cell is None or not self.grid.contains(*cell):
+            s.count("detection_off_grid")
+            return False
+        s.object_pos, s.object_cell = pos, cell
+        s.armed = False
+        s.handled_placement = s.skeleton.placement_id if s.skeleton is not None else None
+        s.definitive_pending = True
+        return True
+
+    def decision(self, t: float) -> Decision:
+        """The definitive action for the object being handled, decided at sim time t."""
+        pos, cell = self.s.object_pos, self.s.object_cell
+        qt, qp, qg = self._goals_at(cell, pos)
+        pick = [Stage("pregrasp", qp, 1.0), Stage("grasp", qg, 1.0, ignore_target=True),
+                Stage("close", qg, 0.0, dwell_s=self.cfg.grasp_close_s, ignore_target=True),
+                Stage("lift", qt, 0.0, ignore_target=True)]
+        act = self.s.active
+        if act is not None and act.kind == "predictive" and act.goal_cell is not None \
+                and within_tolerance(self.cfg, act.goal_cell, cell) \
+                and not act.remaining and act.trajectory.kind != "stop":  # it really goes there
+            # finish the running predictive motion and continue from its end
+            prefix = self.commit.prefix(t + self.cfg.start_latency_s)
+            return self.commit.decide("definitive", cell, pick, t, None, "continue from predictive", prefix)
+        note = "preempt predictive" if act is not None and act.kind == "predictive" else "definitive"
+        return self.commit.decide("definitive", cell, [Stage("traversal", qt, 1.0)] + pick, t, None, note)
+
+    def _goals_at(self, cell, pos) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Traversal, pre-grasp and grasp joint goals at the detected cube, seeded from the cell's cache."""
+        names = ("traverse", "pregrasp", "grasp")
+        seeds = np.stack([self.goals.goal(n, cell) for n in names])
+        targets = np.stack([self.goals.tcp_target(n, float(pos[0]), float(pos[1])) for n in names])
+        q, e = solve_ik(targets, top_down_rotation(self.goals.yaw), seeds, nominal=seeds, iters=20)
+        return tuple(np.where((e < 1e-3)[:, None], q, seeds))

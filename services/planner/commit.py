@@ -1,0 +1,246 @@
+"""Plan-and-commit: turn a `Decision` into a trajectory and make it the active action.
+
+A decision is planned outside the manager's lock (the other thread keeps deciding meanwhile) and
+committed only if no newer decision or drop superseded it (its ``gen`` is still the newest). A new
+trajectory starts ``start_latency_s`` after its input, from where the arm will be then: on the
+running trajectory (position and velocity, so a preemption is C1), at the end of a kept prefix, or
+from the measured state. What it commits:
+- every stage planned: the trajectory (after the prefix, if any);
+- a stage blocked (goal in collision, no path): the stages before it, the rest stays
+  ``remaining`` for sequencing to retry; none planned: the running motion goes on, or, for a
+  safety replan (person in the path), a ``kind="stop"`` hold where the arm will be.
+"""
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.planner.actions import Action, Decision, Output, Prefix, Stage
+from services.planner.collision import VALID_CLEARANCE
+from services.planner.motion import MotionPlanner, build_world, sample
+from services.planner.state import PolicyState
+from shared.contract.messages import Trajectory
+from shared.runtime.config import Settings
+from shared.workcell import arm
+
+log = logging.getLogger("handover.planner.commit")
+
+MOVING_SPEED = 0.05  # rad/s: a measured joint speed below this is noise at rest (planned from rest)
+DWELL_WAYPOINTS = 5
+
+
+@dataclass
+class _Planned:
+    """What the stages of a decision came to (times relative to the start)."""
+
+    seg_t: list[np.ndarray] = field(default_factory=list)
+    seg_q: list[np.ndarray] = field(default_factory=list)
+    seg_g: list[np.ndarray] = field(default_factory=list)
+    planners: set[str] = field(default_factory=set)
+    blocked_note: str = ""
+
+    @property
+    def count(self) -> int:
+        return len(self.seg_t)
+
+
+class Committer:
+    """Decides (reserves a generation), plans and commits; knows where the arm is and will be."""
+
+    def __init__(self, state: PolicyState, settings: Settings, motion: MotionPlanner,
+                 clock: Callable[[], float], lock: threading.RLock) -> None:
+        self.s = state
+        self.cfg = settings.planner
+        self.table_z = settings.grid.table_z
+        self.motion = motion
+        self.clock = clock
+        self.lock = lock
+
+    def decide(self, kind, goal_cell, stages, t_in, p_hat, note, prefix: Prefix | None = None) -> Decision:
+        """A new decision (lock held): it supersedes any being planned."""
+        s = self.s
+        s.gen += 1
+        s.busy = kind
+        s.pending_goal = goal_cell if kind == "predictive" else None
+        return Decision(kind, goal_cell, list(stages), t_in, p_hat, prefix, s.gen, note)
+
+    def execute(self, d: Decision) -> list[Output]:
+        """Plan a decision and commit it (the caller holds no lock)."""
+        try:
+            return self._plan_and_commit(d)
+        except Exception:
+            with self.lock:
+                if d.gen == self.s.gen:  # never leave the manager busy forever
+                    self.s.busy = None
+                    self.s.pending_goal = None
+                    self.s.retry_t = d.t_in
+                self.s.count("planning_errors")
+            log.exception("planning %s failed", d.kind)
+            return [Output(self.s.status(d.t_in, d.kind, d.goal_cell, d.p_hat, note="planning error"),
+                           available_t=d.t_in)]
+
+    def _plan_and_commit(self, d: Decision) -> list[Output]:
+        with self.lock:
+            if d.prefix is not None:
+                t_start = float(d.prefix.times[-1])
+                q_start, v_start = d.prefix.q[-1], np.zeros(7)
+                gripper = float(d.prefix.gripper[-1])
+            else:
+                t_start = d.t_in + self.cfg.start_latency_s
+                q_start, v_start = self.state_at(t_start)
+                gripper = self.gripper_now(t_start)
+            cubes = None if self.s.object_pos is None else self.s.object_pos[None]
+            world_full = build_world(self.cfg, self.table_z, self.s.skeleton, cubes)
+            # grasp, close and lift: the target is in the gripper and the gripper body reaches within
+            # a few mm of the table (the fingers straddle the cube), so no table margin there
+            world_free = build_world(self.cfg, self.table_z, self.s.skeleton, None)
+            world_free.table_margin = -VALID_CLEARANCE  # contact-free, without the usual 5 mm
+        wall0 = self.clock()
+        plan = self._plan(d.stages, q_start, v_start, gripper, world_full, world_free)
+        wall = self.clock() - wall0
+        with self.lock:
+            return self._commit(d, plan, t_start, q_start, v_start, wall)
+
+    def _plan(self, stages: list[Stage], q, v, gripper: float, world_full, world_free) -> _Planned:
+        """Plan the stages one after the other until one is blocked."""
+        plan = _Planned()
+        for stage in stages:
+            if stage.dwell_s > 0:
+                plan.seg_t.append(np.linspace(0.0, stage.dwell_s, DWELL_WAYPOINTS))
+                plan.seg_q.append(np.repeat(q[None], DWELL_WAYPOINTS, axis=0))
+                plan.seg_g.append(np.linspace(gripper, stage.gripper, DWELL_WAYPOINTS))
+                gripper = stage.gripper
+                continue
+            m = self.motion.plan(world_free if stage.ignore_target else world_full, q, stage.goal, v)
+            if not m.collision_free:
+                plan.blocked_note = f"{stage.name}: {m.note}"
+                break
+            plan.planners.add(m.planner)
+            plan.seg_t.append(m.times)
+            plan.seg_q.append(m.path)
+            g = np.full(len(m.path), gripper)
+            gripper = g[-1] = stage.gripper
+            plan.seg_g.append(g)
+            q, v = m.path[-1], np.zeros(7)
+        return plan
+
+    def _commit(self, d: Decision, plan: _Planned, t_start: float, q_start, v_start, wall: float) -> list[Output]:
+        s, cfg = self.s, self.cfg
+        if d.gen != s.gen:
+            s.count("superseded")
+            return []  # a newer decision was taken while this one planned
+        s.busy = None
+        s.pending_goal = None
+        charge = max(cfg.start_latency_s, wall) if cfg.latency_charge == "wall" else cfg.start_latency_s
+        available = d.t_in + charge
+        # the simulator cannot run it before its start, before it is delivered, nor before now
+        since = max(t_start, available, s.robot.t if s.robot is not None else -np.inf)
+        if plan.count == 0 and d.safety:
+            # the person is in the way and no way around exists now: hold, retry from there
+            s.count("holds")
+            g = self.gripper_now(t_start)
+            traj = Trajectory(t=d.t_in, id=s.new_id("stop"), kind="stop", goal_cell=d.goal_cell,
+                              times=np.array([t_start, t_start + 0.5]), q=np.stack([q_start, q_start]),
+                              gripper=np.array([g, g]), stage="hold")
+            s.active = Action(d.kind, d.goal_cell, traj, d.stages, "", [], [], since)
+            s.sent.append(traj.id)
+            s.retry_t = d.t_in
+            return [Output(s.status(d.t_in, d.kind, d.goal_cell, None, traj.id, "",
+                                    f"hold: person in the path; {plan.blocked_note}"), traj, available, wall)]
+        if plan.count == 0:
+            s.count("blocked")
+            if d.prefix is not None and s.active is not None:
+                # the running motion goes on as it is; it becomes this action's first part
+                act = s.active
+                s.active = Action(d.kind, d.goal_cell, act.trajectory, d.stages, act.planner,
+                                  act.stages, act.ends, act.since)
+                s.settle(d.kind)
+            if d.kind == "predictive":
+                action = s.current_kind()
+            else:
+                action = d.kind
+                s.retry_t = d.t_in  # the arm keeps doing what it did; tick retries every retry_s
+            return [Output(s.status(d.t_in, action, d.goal_cell, d.p_hat, note=f"blocked {plan.blocked_note}"),
+                           available_t=available, planning_wall_s=wall)]
+        times, qs, gs = self._concat(t_start, plan, d.prefix)
+        planned = d.stages[:plan.count]
+        stages = (list(d.prefix.stages) if d.prefix is not None else []) + planned
+        ends = (list(d.prefix.ends) if d.prefix is not None else []) \
+            + list(t_start + np.cumsum([st[-1] for st in plan.seg_t]))
+        if cfg.latency_charge == "wall" and wall > cfg.start_latency_s and d.prefix is None \
+                and (s.active is None or s.active.end_t <= t_start) and not np.any(v_start):
+            shift = wall - cfg.start_latency_s  # at rest: start when the plan exists
+            times, ends = times + shift, [e + shift for e in ends]
+            since += shift
+        traj = Trajectory(t=d.t_in, id=s.new_id(d.kind), kind=d.kind, goal_cell=d.goal_cell,
+                          times=times, q=qs, gripper=gs, stage="+".join(st.name for st in planned))
+        planner = "+".join(sorted(plan.planners))
+        s.active = Action(d.kind, d.goal_cell, traj, d.stages[plan.count:], planner, stages, ends, since)
+        s.sent.append(traj.id)
+        s.settle(d.kind)
+        if d.kind == "predictive":
+            s.candidate = (None, 0)
+        s.count(f"sent_{d.kind}")
+        note = d.note + (f"; blocked {plan.blocked_note}" if plan.blocked_note else "")
+        return [Output(s.status(d.t_in, d.kind, d.goal_cell, d.p_hat, traj.id, planner, note), traj, available, wall)]
+
+    @staticmethod
+    def _concat(t_start: float, plan: _Planned, prefix: Prefix | None):
+        times, qs, gs = [], [], []
+        t = t_start
+        if prefix is not None:
+            times.append(prefix.times), qs.append(prefix.q), gs.append(prefix.gripper)
+        for k, (st, sq, sg) in enumerate(zip(plan.seg_t, plan.seg_q, plan.seg_g)):
+            skip = 1 if (times or k > 0) else 0  # the first waypoint repeats the previous end
+            times.append(t + st[skip:]), qs.append(sq[skip:]), gs.append(sg[skip:])
+            t = t + st[-1]
+        return np.concatenate(times), np.concatenate(qs), np.concatenate(gs)
+
+    # ---- where the arm is and will be (lock held) ------------------------------------------------
+    def prefix(self, t_from: float) -> Prefix:
+        """The running trajectory from t_from to its end (its state at t_from first)."""
+        act = self.s.active
+        if act is None:
+            q, _ = self.state_at(t_from)
+            return Prefix(np.array([t_from]), q[None], np.array([self.gripper_now(t_from)]), [], [])
+        tr = act.trajectory
+        kept = [(st, e) for st, e in zip(act.stages, act.ends) if e > t_from]
+        stages, ends = [st for st, _ in kept], [e for _, e in kept]
+        if t_from >= tr.times[-1]:
+            return Prefix(np.array([t_from]), tr.q[-1:].copy(), tr.gripper[-1:].copy(), stages, ends)
+        q, _ = sample(tr.times, tr.q, t_from)
+        keep = tr.times > t_from
+        g = self.gripper_now(t_from)
+        return Prefix(np.concatenate([[t_from], tr.times[keep]]), np.concatenate([q[None], tr.q[keep]]),
+                      np.concatenate([[g], tr.gripper[keep]]), stages, ends)
+
+    def state_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Where the arm will be at sim time t: on the running trajectory (which reconcile checks the
+        simulator executes), else from the measured state (q, dq)."""
+        act, r = self.s.active, self.s.robot
+        if act is not None:
+            tr = act.trajectory
+            q, v = sample(tr.times, tr.q, t)
+            if r is None or r.stopped_reason is None:
+                return q, v
+        if r is None:
+            return arm.READY_Q.copy(), np.zeros(7)
+        q, dq = np.asarray(r.q, float).copy(), np.asarray(r.dq, float)
+        if np.abs(dq).max() < MOVING_SPEED:
+            return q, np.zeros(7)
+        # moving (e.g. still on a trajectory the simulator kept after rejecting ours): extrapolate
+        v = np.clip(dq, -self.cfg.velocity_scale * arm.MAX_VELOCITY, self.cfg.velocity_scale * arm.MAX_VELOCITY)
+        q = np.clip(q + v * float(np.clip(t - r.t, 0.0, 0.2)), arm.LOWER, arm.UPPER)
+        return q, v
+
+    def gripper_now(self, t: float) -> float:
+        """The commanded opening at sim time t (a waypoint's command applies from its time on)."""
+        if self.s.active is not None:
+            tr = self.s.active.trajectory
+            k = max(0, int(np.searchsorted(tr.times, t, side="right")) - 1)
+            return float(tr.gripper[k])
+        return float(self.s.robot.gripper) if self.s.robot is not None else 1.0

@@ -1,0 +1,166 @@
+"""`ActionManager`: the preemptive policy (the paper's Algorithms 1 and 2) and the reactive baseline,
+without Zenoh - the one action manager both algorithms share.
+
+Its step functions take messages and return `Output`s (a trajectory to publish, the status
+explaining it, and the sim time at which the output may take effect); an injectable wall clock
+measures planning time so lockstep studies can charge it to sim time (``planner.latency_charge``).
+Each step follows the simulator first (reconcile.py), then decides under the lock - `on_heatmap`
+Algorithm 1, `on_detection` Algorithm 2 (algorithms.py), `tick` the rest of the sequence
+(sequencing.py) - and plans the decision outside it (commit.py). Reactive mode ignores heatmaps and
+plans the same motions (same speed limits) once the object is detected. The service runs it on two
+threads (runtime.py).
+"""
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from services.planner.actions import Action, Output
+from services.planner.algorithms import Definitive, Predictive
+from services.planner.commit import Committer
+from services.planner.kinematics import GoalCache, build_goal_cache
+from services.planner.motion import InProcessOmpl, MotionPlanner
+from services.planner.reconcile import Reconciler
+from services.planner.sequencing import Sequencer, ready_stage
+from services.planner.state import PolicyState
+from shared.contract.messages import HumanSkeleton, Heatmap, ObjectDetection, RobotState, TrialEvent
+from shared.runtime.config import Settings
+
+
+class ActionManager:
+    """The shared action manager; thread-safe. All times are sim times except the injected clock."""
+
+    #: the trial events `on_trial_event` acts on
+    EVENTS = Reconciler.EVENTS
+
+    def __init__(self, settings: Settings, motion: MotionPlanner | None = None, goals: GoalCache | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.settings = settings
+        self.cfg = settings.planner
+        self.grid = settings.grid
+        # default: OMPL in this process (lockstep studies); the service passes the worker process
+        self.motion = motion or MotionPlanner(self.cfg, InProcessOmpl(self.cfg.seed))
+        self.goals = goals or build_goal_cache(self.grid, self.cfg.traverse_height, self.cfg.pregrasp_clearance,
+                                               traverse_offset=(self.cfg.traverse_offset_near, self.cfg.traverse_offset_far))
+        self.clock = clock
+        self.lock = threading.RLock()
+        self.state = PolicyState(mode=self.cfg.mode)
+        self.reconciler = Reconciler(self.state, self.cfg)
+        self.commit = Committer(self.state, settings, self.motion, clock, self.lock)
+        self.predictive = Predictive(self.state, self.cfg, self.goals, self.commit)
+        self.definitive = Definitive(self.state, self.cfg, self.grid, self.goals, self.commit)
+        self.sequencer = Sequencer(self.state, self.cfg, self.goals, self.commit, self.definitive)
+
+    # ---- a read-only view of the state -------------------------------------------------------
+    @property
+    def mode(self) -> str:
+        return self.state.mode
+
+    @property
+    def robot(self) -> RobotState | None:
+        return self.state.robot
+
+    @property
+    def active(self) -> Action | None:
+        return self.state.active
+
+    @property
+    def busy(self) -> str | None:
+        return self.state.busy
+
+    @property
+    def object_pos(self) -> np.ndarray | None:
+        return self.state.object_pos
+
+    @property
+    def handled_pos(self) -> np.ndarray | None:
+        return self.state.handled_pos
+
+    @property
+    def halted(self) -> bool:
+        return self.state.halted
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return self.state.counters
+
+    def count(self, name: str) -> None:
+        self.state.count(name)
+
+    # ---- inputs ------------------------------------------------------------------------------
+    def on_robot_state(self, msg: RobotState) -> None:
+        with self.lock:
+            self.reconciler.on_robot_state(msg)
+
+    def on_skeleton(self, msg: HumanSkeleton) -> None:
+        with self.lock:
+            self.state.skeleton = msg
+
+    def on_trial_event(self, ev: TrialEvent) -> list[Output]:
+        """The simulator's events the planner acts on: ``trajectory_rejected`` (one of ours: drop that
+        action and plan it again from the measured state), ``sim_reset`` (drop all action state) and
+        ``grasp``."""
+        with self.lock:
+            return self.reconciler.on_trial_event(ev)
+
+    def set_mode(self, mode: str, t: float) -> list[Output]:
+        """Switch preemptive/reactive; a predictive action left running goes back to ready."""
+        with self.lock:
+            s = self.state
+            s.mode = mode
+            if mode != "reactive" or s.active is None or s.active.kind != "predictive":
+                return [Output(s.status(t, s.current_kind(), note=f"mode {mode}"), available_t=t)]
+            d = self.commit.decide("return", None, [ready_stage()], t, None, "mode switch")
+        return self.commit.execute(d)
+
+    # ---- the steps -----------------------------------------------------------------------------
+    def on_heatmap(self, msg: Heatmap) -> list[Output]:
+        """Algorithm 1 (preemptive mode only)."""
+        with self.lock:
+            if self.state.mode != "preemptive":
+                return []
+            if msg.p.shape != (self.grid.n, self.grid.m):
+                self.state.count("heatmap_wrong_shape")
+                return []
+            pre = self.reconciler.step(msg.t)
+            d = self.predictive.on_heatmap(msg)
+            if d is None:
+                return pre
+        return pre + self.commit.execute(d)
+
+    def on_detection(self, msg: ObjectDetection) -> list[Output]:
+        """Algorithm 2."""
+        with self.lock:
+            pre = self.reconciler.step(msg.t)
+            if not self.definitive.new_object(msg):
+                return pre
+            d = self.definitive.decision(msg.t)
+        return pre + self.commit.execute(d)
+
+    def tick(self, t: float) -> list[Output]:
+        """Advance the action sequence at sim time t (return after pick, retries of blocked stages)."""
+        with self.lock:
+            outs = self.reconciler.step(t)
+            d = self.sequencer.next(t, outs)
+            if d is None:
+                return outs
+        return outs + self.commit.execute(d)
+
+    def keepalive(self, t: float) -> list[Output]:
+        """The current status while an action runs (it also feeds the simulator's watchdog)."""
+        with self.lock:
+            act = self.state.active
+            if act is None or t > act.end_t:
+                return []
+            return [Output(self.state.status(t, act.kind, act.goal_cell, None, act.trajectory.id, act.planner,
+                                             "running"), available_t=t)]
+
+    def snapshot(self) -> dict:
+        with self.lock:
+            act = self.state.active
+            return {"mode": self.state.mode, "action": None if act is None else act.kind,
+                    "halted": self.state.halted, "goal_cell": None if act is None else act.goal_cell,
+                    "policy_counters": dict(self.state.counters)}

@@ -1,0 +1,127 @@
+"""Sequencing the rest of an action on each tick (the caller holds the lock).
+
+Once the definitive trajectory has run, the return action (to the bin, gripper opens, back to
+ready); a definitive action or return left pending (blocked first stage, dropped trajectory) is
+decided again; stages blocked by the person (goal in collision) are retried; the rest of the
+running motion is checked against the latest skeleton and replanned around the person when they
+moved into it (a ``stop`` trajectory holds the arm where it is when no way around exists; the
+action resumes from there); a predictive motion nothing came of returns to ready. Each of these
+happens at most every ``retry_s`` of sim time.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from services.planner.actions import Action, Decision, Output, Stage
+from services.planner.algorithms import Definitive
+from services.planner.collision import VALID_CLEARANCE, World, densify, human_obstacles
+from services.planner.commit import Committer
+from services.planner.kinematics import GoalCache, solve_ik, top_down_rotation
+from services.planner.motion import sample
+from services.planner.state import PolicyState
+from shared.runtime.config import PlannerConfig
+from shared.workcell import arm
+
+log = logging.getLogger("handover.planner.sequencing")
+
+
+def ready_stage() -> Stage:
+    return Stage("ready", arm.READY_Q, 1.0)
+
+
+class Sequencer:
+    def __init__(self, state: PolicyState, cfg: PlannerConfig, goals: GoalCache, commit: Committer,
+                 definitive: Definitive) -> None:
+        self.s, self.cfg, self.goals, self.commit, self.definitive = state, cfg, goals, commit, definitive
+        self._bin_q: np.ndarray | None = None
+
+    def next(self, t: float, outs: list[Output]) -> Decision | None:
+        """The next decision of the running sequence at sim time t, if one falls due; a status that
+        needs no planning is appended to ``outs``."""
+        s = self.s
+        if s.busy is not None or s.halted:
+            return None
+        act = s.active
+        if act is not None and not act.remaining and t >= act.end_t and act.kind == "return":
+            s.active = None
+            s.handled_pos, s.object_pos = s.object_pos, None
+            outs.append(s.idle(t, "at ready"))
+            return None
+        if t - s.retry_t < self.cfg.retry_s:
+            return None
+        if s.definitive_pending and (act is None or act.kind == "predictive"):
+            s.retry_t = t
+            return self.definitive.decision(t)  # its first stage was blocked (or it was dropped): again
+        if act is None:
+            if not s.return_pending:
+                return None
+            s.retry_t = t
+            return self.return_decision(t)  # its trajectory was dropped: again, from the measured state
+        if act.remaining:
+            s.retry_t = t
+            # after a hold the executor decelerated to rest wherever that took the arm: start from there
+            prefix = None if act.trajectory.kind == "stop" else self.commit.prefix(t + self.cfg.start_latency_s)
+            return self.commit.decide(act.kind, act.goal_cell, act.remaining, t, None, "retry blocked stage", prefix)
+        if t < act.end_t:
+            return self._around_person(act, t)
+        if act.kind == "definitive":
+            s.retry_t = t
+            return self.return_decision(t)
+        if act.kind == "predictive":
+            # a prediction nothing came of (no object, the heatmap lost confidence): back to ready,
+            # where the robot waits for the next placement, instead of hovering forever
+            if t - max(s.last_confident_t, act.end_t) < self.cfg.predictive_abandon_s or s.object_pos is not None:
+                return None
+            s.retry_t = t
+            s.count("predictions_abandoned")
+            return self.return_decision(t)
+        return None
+
+    def _around_person(self, act: Action, t: float) -> Decision | None:
+        """A replan of the unfinished stages when the person moved into the rest of the running motion."""
+        if act.trajectory.kind == "stop" or self.s.skeleton is None:
+            return None
+        self.s.retry_t = t
+        t_from = t + self.cfg.start_latency_s
+        if not self._person_blocks(act, t_from):
+            return None
+        self.s.count("person_in_path")
+        unfinished = [st for st, e in zip(act.stages, act.ends) if e > t_from] + act.remaining
+        d = self.commit.decide(act.kind, act.goal_cell, unfinished, t, None, "replan: person in the path")
+        d.safety = True
+        return d
+
+    def return_decision(self, t: float) -> Decision:
+        """To the bin (when the cube is in the gripper), drop it, back to ready."""
+        holding = self.s.robot.holding if self.s.robot is not None else True
+        stages = [ready_stage()]
+        if holding:
+            stages = [Stage("bin", self._bin_goal(), 0.0), Stage("drop", self._bin_goal(), 1.0,
+                                                                  dwell_s=self.cfg.drop_s)] + stages
+        return self.commit.decide("return", None, stages, t, None, "return" if holding else "return (not holding)")
+
+    def _person_blocks(self, act: Action, t_from: float) -> bool:
+        """Whether the rest of the running trajectory comes closer to the person (latest skeleton)
+        than half the safety margin. A path that starts closer already may not get closer still, so
+        a person who reached towards the robot does not cause a replanning storm."""
+        tr = act.trajectory
+        keep = tr.times > t_from
+        if not keep.any():
+            return False
+        q0, _ = sample(tr.times, tr.q, t_from)
+        path = np.concatenate([q0[None], tr.q[keep]])
+        world = World(table_z=-1e3).with_obstacles(*human_obstacles(self.s.skeleton, 0.5 * self.cfg.human_margin))
+        c = world.clearance(densify(path, 0.02))
+        return bool(c.min() < min(0.0, c[0] - VALID_CLEARANCE))
+
+    def _bin_goal(self) -> np.ndarray:
+        if self._bin_q is None:
+            x, y, z = self.cfg.bin_pos
+            q, e = solve_ik(np.array([[x, y, z]]), top_down_rotation(self.goals.yaw), arm.READY_Q[None],
+                            nominal=arm.READY_Q[None])
+            if e[0] > 1e-3:
+                log.warning("bin position %s is not reachable top-down (error %.3f)", self.cfg.bin_pos, e[0])
+            self._bin_q = q[0]
+        return self._bin_q
