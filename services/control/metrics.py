@@ -1,4 +1,4 @@
-"""The paper's metrics, exactly as docs/metrics.md (and DESIGN.md) define them, all in sim time.
+"""The paper's metrics, exactly as docs/metrics.md (and docs/contract.md) define them, all in sim time.
 
 Per placement, from what one placement's log recorded:
 - response time = first instant the robot leaves its ready pose (``left_ready``) - t0 (``human_start``)

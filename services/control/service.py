@@ -1,7 +1,8 @@
 """The control service: the FastAPI app served by uvicorn, wired to the bus.
 
 The bus is opened by the service runtime (shared/runtime/service.py) before the HTTP server starts and
-closed after it stops, so the process always exits (NOTES.md). Zenoh callbacks only hand messages to
+closed after it stops, so the process always exits (a zenoh-python session left open with a
+callback declared hangs the interpreter at exit). Zenoh callbacks only hand messages to
 the trial runner's inbox; blocking requests run on the HTTP worker or trial threads.
 """
 from __future__ import annotations

@@ -4,7 +4,7 @@ Used when STOMP returns no collision-free trajectory within its budget. The stat
 is the planner's own `World` (the same collision model STOMP optimises against); motions are
 checked by a vectorised motion validator every min(0.5 % of the space's extent, 0.02 rad) - the
 same 0.02 rad STOMP's result is checked at (OMPL's 1 % default is ~0.17 rad on the Sawyer: too
-coarse near a person, NOTES.md). ``solve()`` of OMPL's Python bindings holds the GIL for its whole run, so the
+coarse near a person). ``solve()`` of OMPL's Python bindings holds the GIL for its whole run, so the
 service runs it in a spawn-context worker process (`OmplWorker`): the policy threads never stall.
 OMPL's RNG is seeded once per process before any other OMPL call (reproducible request sequences).
 

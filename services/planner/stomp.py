@@ -1,7 +1,7 @@
 """The project's own STOMP (Kalakrishnan et al. 2011), vectorised with NumPy over rollouts x timesteps.
 
-What it does, and which complaint about the reference implementations each choice answers
-(../shared/NOTES.md):
+What it does, and which complaint by users of the reference implementations (ros-industrial/stomp,
+MoveIt's STOMP plugin, kalakris/stomp) each choice answers:
 - finite-difference acceleration matrix A over the waypoints, R = A^T A restricted to the free
   (unpinned) waypoints; exploration noise sampled from N(0, R^-1) (scaled to a per-joint std);
 - the smoothed update M = R^-1 with each column scaled so its maximum is 1/F (no jagged paths);
