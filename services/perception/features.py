@@ -1,22 +1,7 @@
 """The paper's feature vector (Sec. III-B) from one keypoint measurement per frame; no Zenoh here.
 
-The layout (which entry is what) is part of the contract: shared/contract/features.py; README.md of
-this service is the user-facing table. In short:
-
-====  =================  ====================================================  =========
-idx   name               meaning                                               unit
-====  =================  ====================================================  =========
-0-2   palm.{x,y,z}       palm position                                         m
-3-5   elbow.{x,y,z}      elbow position                                        m
-6-8   shoulder.{x,y,z}   shoulder position                                     m
-9-11  head.{x,y,z}       head position h                                       m
-12-14 normal.{x,y,z}     head normal (unit; the head frame's +x axis)          1
-15-16 psi.{x,y}          gaze-table intersection (x, y)                        m
-17-33 d_<same names>     time derivative of each entry above, same order       unit / s
-====  =================  ====================================================  =========
-
-Invalid entries (not measured, occluded, gaze not hitting the table, too few samples for a
-velocity) have ``valid[k] = False`` and ``f[k] = NaN``; nothing is ever filled in.
+The layout (which entry is what, invalid entries as NaN with ``valid = False``) is part of the
+contract: shared/contract/features.py; README.md of this service is the user-facing table.
 
 Velocities are the slope of a least-squares line through the valid samples of the last
 ``vel_window_s`` seconds, using the measurements' own times, so dropped frames and uneven rates do
