@@ -29,6 +29,8 @@ from shared.workcell import arm
 from shared.contract.messages import Trajectory
 from shared.workcell.trajectory import JointCurve
 
+from .profiles import min_jerk
+
 VELOCITY_TOLERANCE = 0.02
 MAX_START_GAP = 0.5  # rad
 POSITION_TOLERANCE = 1e-6
@@ -279,7 +281,7 @@ def joint_move(q0: np.ndarray, q1: np.ndarray, t0: float, speed: float = 0.5, n:
     dist = np.abs(q1 - q0)
     duration = max(0.2, float(np.max(1.875 * dist / (speed * arm.MAX_VELOCITY))))
     tau = np.linspace(0.0, 1.0, n)
-    s = tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+    s = min_jerk(tau)
     q = q0 + s[:, None] * (q1 - q0)
     g = np.full(n, gripper if isinstance(gripper, float | int) else gripper[0], float)
     if not isinstance(gripper, float | int):

@@ -39,7 +39,8 @@ from shared.workcell import markers
 from shared.runtime.config import GridConfig
 from shared.contract.messages import HumanSkeleton
 
-from .world import CUBE_IN_HAND, FOREARM, UPPER_ARM, Layout
+from .person_model import CUBE_IN_HAND, FOREARM, UPPER_ARM
+from .world import Layout
 
 FORWARD = np.array([-1.0, 0.0, 0.0])
 UP = np.array([0.0, 0.0, 1.0])

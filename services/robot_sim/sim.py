@@ -28,6 +28,8 @@ from shared.runtime.config import Settings
 from shared.contract.messages import CameraFrame, Clock, HumanSkeleton, ObjectTruth, RobotState, Trajectory, TrialEvent
 
 from . import world as W
+from .mjcf import CUBE_CA, CUBE_CT
+from .robot_model import GRIPPER_FINGER_TRAVEL, KP, KV
 from .executor import Executor, TrajectoryRejected
 from .person import Person, PersonPose, PersonStyle, PlacementPlan
 
@@ -228,11 +230,11 @@ class Simulator:
         render = self.cameras_on if render is None else render
         out = StepOutput(t=0.0, clock=Clock(t=0.0))
         m, d, ids, ex = self.model, self.data, self.ids, self.executor
-        kv_over_kp = W.KV / W.KP
+        kv_over_kp = KV / KP
         # the references of the whole chunk in one vectorised call (inputs change only between calls)
         q_ref, dq_ref, grip = ex.tick_many(d.time + self.dt * np.arange(n))
         ctrl = q_ref + kv_over_kp * dq_ref
-        fingers = (1.0 - grip) * W.GRIPPER_FINGER_TRAVEL
+        fingers = (1.0 - grip) * GRIPPER_FINGER_TRAVEL
         arm_act, finger_act = ids.arm_act, ids.finger_act
         if ex.stopped_reason and ex.stopped_reason != self._stopped_reported:
             self._stopped_reported = ex.stopped_reason
@@ -285,7 +287,7 @@ class Simulator:
     # ---- outputs --------------------------------------------------------------------------------
     def robot_state(self) -> RobotState:
         d, ids, ex = self.data, self.ids, self.executor
-        opening = float(np.clip(1.0 - d.qpos[ids.finger_qpos].sum() / (2 * W.GRIPPER_FINGER_TRAVEL), 0.0, 1.0))
+        opening = float(np.clip(1.0 - d.qpos[ids.finger_qpos].sum() / (2 * GRIPPER_FINGER_TRAVEL), 0.0, 1.0))
         moving = ex.moving(self.t)
         return RobotState(
             t=self.t, q=d.qpos[ids.arm_qpos].copy(), dq=d.qvel[ids.arm_dof].copy(), gripper=opening,
@@ -391,8 +393,8 @@ class Simulator:
         m, ids = self.model, self.ids
         self._set_kinematic(c, pos, yaw)
         m.body_gravcomp[ids.cube_bodies[c]] = 0.0
-        m.geom_contype[ids.cube_geoms[c]] = W.CUBE_CT
-        m.geom_conaffinity[ids.cube_geoms[c]] = W.CUBE_CA
+        m.geom_contype[ids.cube_geoms[c]] = CUBE_CT
+        m.geom_conaffinity[ids.cube_geoms[c]] = CUBE_CA
         self.cube_state[c] = "free"
 
     def _person_events(self, t: float) -> None:

@@ -1,0 +1,77 @@
+"""The person in MjSpec: mocap bodies for the segments `person.PersonPose` drives, and the body's sizes.
+
+The active arm wears the skeleton markers (shared/workcell/markers.py) and finger shells that hide the
+held cube; the resting arm has none. Limbs are thinner than the markers so the markers show; forearms
+and hands wear dark gloves. Nothing here collides.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+
+from shared.workcell import markers
+
+from .mjcf import BOX, CAPSULE, NO_COLLISION, SPHERE, geom
+
+if TYPE_CHECKING:
+    from .world import Layout
+
+UPPER_ARM = 0.30  # shoulder to elbow, metres (adult mean ~0.30-0.33)
+FOREARM = 0.33  # elbow to palm centre
+LIMB_RADIUS = 0.016  # thinner than the 2 cm markers so the markers show
+HEAD_RADIUS = markers.HEAD_RADIUS
+HAND_HALF = (0.045, 0.040, 0.008)  # the hand, a plate above the held cube
+#: the plate's centre sits below the palm keypoint (= the palm marker's centre), so the marker shows
+#: from the side as well as from above
+HAND_PLATE_Z = -0.012
+#: the held cube's centre in the hand frame (z up): its top touches the hand plate's underside
+CUBE_IN_HAND = np.array([0.0, 0.0, HAND_PLATE_Z - HAND_HALF[2] - markers.CUBE_SIZE / 2])
+#: the geoms of the active forearm and hand: the person's side of the human-robot distance
+ARM_GEOMS = ("active_fore", "active_hand", *(f"finger_shell{k}" for k in range(4)))
+
+
+def add_person(spec: mujoco.MjSpec, lay: Layout) -> None:
+    """Mocap bodies ``person_<segment>`` (materials already in ``spec``)."""
+    wb = spec.worldbody
+    no = NO_COLLISION
+
+    def mocap(name):
+        return wb.add_body(name=f"person_{name}", pos=[lay.seat_x, 0, lay.table_z], mocap=True)
+
+    torso = mocap("torso")  # frame: origin at the hip centre, z up the spine, x forward (towards -world x)
+    geom(torso, name="torso", type=BOX, size=[0.10, 0.17, 0.26], pos=[0, 0, 0.26], material="cloth", **no)
+    geom(torso, name="neck", type=CAPSULE, fromto=[0, 0, 0.50, 0, 0, 0.68], size=[0.045, 0, 0], material="skin", **no)
+    head = mocap("head")  # frame: origin at the head centre, +x the head normal
+    geom(head, name="head", type=SPHERE, size=[HEAD_RADIUS, 0, 0], material="skin", **no)
+    r = markers.MARKER_RADIUS
+    # the person's own left/right: with +x forward and +z up, the person's left is +y
+    for name, pos in markers.FACE_MODEL.items():
+        geom(head, name=f"marker_{name}", type=SPHERE, size=[markers.FACE_MARKER_RADIUS, 0, 0], pos=list(pos),
+             material=f"marker_{name}", **no)
+    # active arm (markers) and resting arm (no markers); each segment's frame has z along the segment
+    for arm_name, with_markers in (("active", True), ("rest", False)):
+        upper = mocap(f"{arm_name}_upper")
+        geom(upper, name=f"{arm_name}_upper", type=CAPSULE, fromto=[0, 0, 0, 0, 0, UPPER_ARM],
+             size=[LIMB_RADIUS, 0, 0], material="cloth", **no)
+        fore = mocap(f"{arm_name}_fore")
+        geom(fore, name=f"{arm_name}_fore", type=CAPSULE, fromto=[0, 0, 0, 0, 0, FOREARM - HAND_HALF[0]],
+             size=[LIMB_RADIUS * 0.9, 0, 0], material="glove", **no)
+        hand = mocap(f"{arm_name}_hand")  # frame: origin at the palm keypoint, z up, x along the hand
+        geom(hand, name=f"{arm_name}_hand", type=BOX, size=list(HAND_HALF), pos=[0, 0, HAND_PLATE_Z],
+             material="glove", **no)
+        if with_markers:
+            geom(upper, name="marker_shoulder", type=SPHERE, size=[r, 0, 0], material="marker_shoulder", **no)
+            geom(upper, name="marker_elbow", type=SPHERE, size=[r, 0, 0], pos=[0, 0, UPPER_ARM],
+                 material="marker_elbow", **no)
+            geom(hand, name="marker_palm", type=SPHERE, size=[r, 0, 0], material="marker_palm", **no)
+            # fingers curled round the held cube hide it from every camera until release
+            w = 0.004
+            ch = markers.CUBE_SIZE / 2 + 0.003
+            zc = HAND_PLATE_Z - HAND_HALF[2] - ch + 0.002
+            for k, (px, py, sx, sy) in enumerate((
+                    (ch + w, 0, w, ch + 2 * w), (-ch - w, 0, w, ch + 2 * w),
+                    (0, ch + w, ch, w), (0, -ch - w, ch, w))):
+                geom(hand, name=f"finger_shell{k}", type=BOX, size=[sx, sy, ch - 0.002], pos=[px, py, zc],
+                     material="glove", **no)
