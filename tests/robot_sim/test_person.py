@@ -7,7 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from services.robot_sim.person import Person, PersonStyle, head_normal
+from services.robot_sim.person import Person, PersonStyle
+from services.robot_sim.rotations import head_normal
 from services.robot_sim.sim import Simulator
 from services.robot_sim.world import layout_for
 from shared.workcell import markers
