@@ -13,7 +13,7 @@ import numpy as np
 
 from shared.workcell import arm
 
-from .world import WorldIds
+from services.robot_sim.world import WorldIds
 
 
 def top_down_rotation(yaw: float) -> np.ndarray:

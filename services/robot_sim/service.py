@@ -22,8 +22,8 @@ from shared.contract.messages import (Heartbeat, PlacementRequest, PlannerStatus
                             StopRequest, Trajectory)
 from shared.runtime.service import Service
 
-from .executor import TrajectoryRejected
-from .sim import CAMERA_NAMES, Simulator, StepOutput
+from services.robot_sim.executor import TrajectoryRejected
+from services.robot_sim.sim import CAMERA_NAMES, Simulator, StepOutput
 
 
 class RobotSimService(Service):

@@ -7,7 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from services.robot_sim.person import Person, PersonStyle, head_normal
+from services.robot_sim.person import Person, PersonStyle
+from shared.workcell.geometry import x_axis
 from services.robot_sim.sim import Simulator
 from services.robot_sim.world import layout_for
 from shared.workcell import markers
@@ -79,7 +80,7 @@ def test_hand_never_goes_below_the_table_and_lifts_on_the_way():
 
 
 def _head_yaw(quat):
-    n = head_normal(quat)
+    n = x_axis(quat)
     return math.atan2(n[1], n[0])
 
 
