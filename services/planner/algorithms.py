@@ -27,7 +27,8 @@ import numpy as np
 
 from services.planner.actions import Decision, Stage
 from services.planner.commit import Committer
-from services.planner.kinematics import GoalCache, solve_ik, top_down_rotation
+from services.planner.kinematics import GoalCache, solve_ik
+from shared.workcell.geometry import top_down_rotation
 from services.planner.state import PolicyState
 from shared.contract.messages import Heatmap, ObjectDetection
 from shared.runtime.config import GridConfig, PlannerConfig

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.workcell import arm
-from shared.workcell.geometry import normalised_quat, quat_to_mat
+from shared.workcell.geometry import normalised_quat, quat_to_mat, top_down_rotation
 from shared.runtime.config import GridConfig
 from shared.workcell.markers import CUBE_SIZE
 
@@ -165,12 +165,6 @@ def sphere_xyz(q: np.ndarray, model: SphereModel = SPHERES) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # inverse kinematics
 # ---------------------------------------------------------------------------------------------
-def top_down_rotation(yaw: float) -> np.ndarray:
-    """Flange orientation pointing straight down (+z to world -z), rotated ``yaw`` about vertical."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
-
-
 def _rot_error(R_des: np.ndarray, R: np.ndarray) -> np.ndarray:
     """World-frame rotation-vector-like error (..., 3) taking R to R_des (small-angle exact)."""
     E = R_des @ np.swapaxes(R, -1, -2)

@@ -18,7 +18,8 @@ from services.planner.actions import Action, Decision, Output, Stage
 from services.planner.algorithms import Definitive
 from services.planner.collision import VALID_CLEARANCE, World, densify, human_obstacles
 from services.planner.commit import Committer
-from services.planner.kinematics import GoalCache, solve_ik, top_down_rotation
+from services.planner.kinematics import GoalCache, solve_ik
+from shared.workcell.geometry import top_down_rotation
 from services.planner.motion import sample
 from services.planner.state import PolicyState
 from shared.runtime.config import PlannerConfig

@@ -12,14 +12,9 @@ import mujoco
 import numpy as np
 
 from shared.workcell import arm
+from shared.workcell.geometry import top_down_rotation
 
 from services.robot_sim.world import WorldIds
-
-
-def top_down_rotation(yaw: float) -> np.ndarray:
-    """TCP orientation pointing straight down (+z_tcp = -z_world), fingers closing along (cos yaw, sin yaw)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
 
 
 def solve_tcp(model: mujoco.MjModel, data: mujoco.MjData, ids: WorldIds, pos: np.ndarray, rot: np.ndarray,

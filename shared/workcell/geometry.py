@@ -57,6 +57,13 @@ def yaw_pitch_quat(yaw: float, pitch: float = 0.0) -> np.ndarray:
     return np.array([cy * cp, -sy * sp, cy * sp, sy * cp])
 
 
+def top_down_rotation(yaw: float) -> np.ndarray:
+    """The gripper's grasp orientation: tool +z pointing straight down (world -z), the fingers
+    closing along (cos yaw, sin yaw)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+
+
 def quat_z_to(direction) -> np.ndarray:
     """The shortest rotation taking +z onto ``direction``."""
     d = np.asarray(direction, dtype=float)

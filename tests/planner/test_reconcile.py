@@ -112,12 +112,19 @@ def test_small_tracking_errors_do_not_drop_the_action(goals):
     assert m.active is not None and "reconciled" not in m.counters
 
 
-def test_an_unexpected_stop_drops_the_definitive_action_which_is_planned_again_from_the_measured_state(goals):
+def stopped_mid_definitive(goals, reason: str):
+    """A manager whose definitive action to (2, 6) the simulator stopped 0.4 s in, for ``reason``;
+    returns (manager, settings, where the arm stopped, when)."""
     m, s = make_manager(goals)
     (defi,) = trajectories(m.on_detection(detection(s, 1.0, (2, 6))))
     t = defi.times[0] + 0.4
     q_stop, _ = sample(defi.times, defi.q, t)
-    m.on_robot_state(RobotState(t=t, q=q_stop, dq=np.zeros(7), stopped_reason="watchdog: no planner message"))
+    m.on_robot_state(RobotState(t=t, q=q_stop, dq=np.zeros(7), stopped_reason=reason))
+    return m, s, q_stop, t
+
+
+def test_an_unexpected_stop_drops_the_definitive_action_which_is_planned_again_from_the_measured_state(goals):
+    m, s, q_stop, t = stopped_mid_definitive(goals, "watchdog: no planner message")
     outs = m.tick(t)
     assert "reconcile: robot stopped" in outs[0].status.note
     (again,) = trajectories(outs)  # the definitive action again, from where the arm stopped
@@ -225,11 +232,7 @@ def test_a_plan_in_flight_when_the_sim_resets_is_discarded(goals):
 
 
 def test_a_stop_by_request_halts_the_planner_until_the_robot_is_cleared(goals):
-    m, s = make_manager(goals)
-    (defi,) = trajectories(m.on_detection(detection(s, 1.0, (2, 6))))
-    t = defi.times[0] + 0.4
-    q_stop, _ = sample(defi.times, defi.q, t)
-    m.on_robot_state(RobotState(t=t, q=q_stop, dq=np.zeros(7), stopped_reason="trial aborted"))
+    m, s, q_stop, t = stopped_mid_definitive(goals, "trial aborted")
     (out,) = m.tick(t)
     assert out.trajectory is None and out.status.note.startswith("halted") and m.active is None
     sent = []
