@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from services.perception.features import Keypoints
-from shared.runtime.config import CameraKeypointConfig
+from services.perception.config import CameraKeypointConfig
 from shared.workcell import markers
 from shared.workcell.markers import MARKER_RADIUS, MARKER_RGBA
 from shared.contract.messages import CameraFrame

@@ -23,7 +23,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from shared.runtime.config import DetectionConfig, GridConfig
+from shared.runtime.config import GridConfig
+from services.perception.config import DetectionConfig
 from shared.workcell.markers import CUBE_RGBA, CUBE_SIZE
 from shared.contract.messages import CameraFrame, ObjectDetection, ObjectTruth
 

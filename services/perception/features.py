@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shared.workcell.geometry import x_axis
-from shared.runtime.config import PerceptionConfig, Settings
+from shared.runtime.config import Settings
+from services.perception.config import PerceptionConfig
 from shared.contract.features import FEATURE_SIZE, GROUP_SLICE, GROUPS, LAYOUT_VERSION, VELOCITY_SLICE
 from shared.contract.messages import Features
 

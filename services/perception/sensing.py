@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from services.perception.features import Keypoints
-from shared.runtime.config import SensingConfig
+from services.perception.config import SensingConfig
 from shared.contract.messages import HumanSkeleton
 
 _POINTS = ("palm", "elbow", "shoulder", "head_pos")

@@ -31,7 +31,8 @@ from services.planner.kinematics import GoalCache, solve_ik
 from shared.workcell.geometry import top_down_rotation
 from services.planner.state import PolicyState
 from shared.contract.messages import Heatmap, ObjectDetection
-from shared.runtime.config import GridConfig, PlannerConfig
+from shared.runtime.config import GridConfig
+from services.planner.config import PlannerConfig
 
 
 def within_tolerance(cfg: PlannerConfig, a, b) -> bool:

@@ -17,7 +17,7 @@ import numpy as np
 from services.planner.collision import HumanGeometry, World, cube_obstacles, human_obstacles
 from services.planner.ompl_fallback import OmplResult, OmplWorker, smooth_path, solve_rrtconnect
 from services.planner.stomp import Stomp, StompConfig, StompResult, required_duration
-from shared.runtime.config import PlannerConfig
+from services.planner.config import PlannerConfig
 from shared.contract.messages import HumanSkeleton
 from shared.workcell.trajectory import JointCurve
 

@@ -19,7 +19,7 @@ from services.planner.actions import Output
 from services.planner.motion import sample
 from services.planner.state import PolicyState
 from shared.contract.messages import RobotState, TrialEvent
-from shared.runtime.config import PlannerConfig
+from services.planner.config import PlannerConfig
 
 log = logging.getLogger("handover.planner.reconcile")
 

@@ -22,7 +22,7 @@ from services.planner.kinematics import GoalCache, solve_ik
 from shared.workcell.geometry import top_down_rotation
 from services.planner.motion import sample
 from services.planner.state import PolicyState
-from shared.runtime.config import PlannerConfig
+from services.planner.config import PlannerConfig
 from shared.workcell import arm
 
 log = logging.getLogger("handover.planner.sequencing")

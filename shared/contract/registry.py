@@ -28,18 +28,24 @@ class ServiceSpec:
     priority: int  # supervisord start order (lower first)
     critical: bool  # losing it fails a running trial
     about: str
+    settings: tuple[str, str] | None = None  # (section, "module:Model") of its own settings
 
 
 SERVICES: tuple[ServiceSpec, ...] = (
     ServiceSpec("router", "router", "-m tools.cli router", 10, False,
                 "a loopback Zenoh router in a Python process"),
     ServiceSpec("robot_sim", "sim", "-m services.robot_sim", 20, True,
-                "MuJoCo workcell: arm, person, cubes, cameras"),
+                "MuJoCo workcell: arm, person, cubes, cameras",
+                ("sim", "services.robot_sim.config:SimConfig")),
     ServiceSpec("perception", "perception", "-m services.perception", 30, True,
-                "features and object detections"),
-    ServiceSpec("intent", "intent", "-m services.intent", 30, True, "placement heatmaps"),
-    ServiceSpec("planner", "planner", "-m services.planner", 30, True, "predictive and definitive actions"),
-    ServiceSpec("control", "control", "-m services.control", 40, False, "HTTP API, trials, metrics"),
+                "features and object detections",
+                ("perception", "services.perception.config:PerceptionConfig")),
+    ServiceSpec("intent", "intent", "-m services.intent", 30, True, "placement heatmaps",
+                ("intent", "services.intent.config:IntentConfig")),
+    ServiceSpec("planner", "planner", "-m services.planner", 30, True, "predictive and definitive actions",
+                ("planner", "services.planner.config:PlannerConfig")),
+    ServiceSpec("control", "control", "-m services.control", 40, False, "HTTP API, trials, metrics",
+                ("control", "services.control.config:ControlConfig")),
 )
 
 SERVICE_NAMES: tuple[str, ...] = tuple(s.name for s in SERVICES if s.name != "router")

@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from services.perception.camera import FACE_MODEL, MarkerKeypointDetector, rigid_fit
 from services.perception.features import FeatureExtractor
-from shared.runtime.config import CameraKeypointConfig, PerceptionConfig
+from services.perception.config import CameraKeypointConfig, PerceptionConfig
 from tests.perception.synthetic import SyntheticScene
 
 HEAD = np.array([1.32, 0.0, 0.62])

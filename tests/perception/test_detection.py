@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from services.perception.detection import ObjectDetector
-from shared.runtime.config import DetectionConfig, GridConfig
+from shared.runtime.config import GridConfig
+from services.perception.config import DetectionConfig
 from shared.workcell.markers import CUBE_SIZE
 from shared.contract.messages import ObjectTruth
 from tests.perception.synthetic import SyntheticScene

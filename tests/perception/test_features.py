@@ -7,7 +7,8 @@ from scipy.spatial.transform import Rotation
 
 from services.perception.features import TABLE_NORMAL, FeatureExtractor, Keypoints, gaze_table_intersection, head_normal_from_quat, tilt_down
 from shared.contract.features import FEATURE_INDEX, FEATURE_NAMES, FEATURE_SIZE, GROUP_SLICE, LAYOUT_VERSION, VELOCITY_SLICE
-from shared.runtime.config import PerceptionConfig, Settings
+from shared.runtime.config import Settings
+from services.perception.config import PerceptionConfig
 from shared.contract.messages import Features
 
 

@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from services.perception.features import head_normal_from_quat
 from services.perception.sensing import SensingModel
-from shared.runtime.config import SensingConfig
+from services.perception.config import SensingConfig
 from shared.contract.messages import HumanSkeleton
 
 FACING_MINUS_X = Rotation.from_euler("z", 180, degrees=True).as_quat(scalar_first=True)

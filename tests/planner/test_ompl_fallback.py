@@ -12,7 +12,7 @@ from services.planner.motion import InProcessOmpl, MotionPlanner
 from services.planner.ompl_fallback import OmplWorker
 from services.planner.stomp import StompConfig, quintic_seed
 from shared.workcell import arm
-from shared.runtime.config import PlannerConfig
+from services.planner.config import PlannerConfig
 
 
 def _wall_problem(goals):

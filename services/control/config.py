@@ -1,0 +1,13 @@
+"""The control service's settings section (`[control]`), registered with the loader through the
+service registry (shared/contract/registry.py)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import BaseModel, Field
+
+class ControlConfig(BaseModel):
+    host: str = "127.0.0.1"
+    port: int = Field(8080, ge=1, le=65535)
+    db: Path = Path("var/handover.db")
+    api_token: str | None = None

@@ -1,0 +1,15 @@
+"""intent's settings section (`[intent]`), registered with the loader through the service registry
+(shared/contract/registry.py)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import BaseModel, Field
+
+class IntentConfig(BaseModel):
+    checkpoint: Path | None = None
+    history: int = Field(10, ge=1, description="h: number of maps in the weighted prediction")
+    decay: float = Field(0.1, ge=0, lt=1, description="eps: weight decay per older map")
+    gap_reset_s: float = Field(0.5, gt=0, description="reset the hidden state after a gap in features")
+    rest_window_s: float = Field(1.0, gt=0, description="reset while the palm has rested this long ...")
+    rest_radius_m: float = Field(0.10, gt=0, description="... within this distance of its mean position")
