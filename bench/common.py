@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import json
 import platform
-import socket
 import time
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+
+from tools.ports import free_port  # noqa: F401 (the benchmarks' free port)
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -37,8 +38,3 @@ def write_results(name: str, data: dict[str, Any]) -> Path:
     print(f"results written to {path}")
     return path
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]

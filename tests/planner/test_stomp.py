@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.planner import free_traversal_cells, traversal_queries
+from studies.traversal import free_traversal_cells, traversal_queries
 from services.planner.collision import World, human_obstacles
 from services.planner.stomp import Stomp, StompConfig, quintic_seed
 from shared.workcell import arm
