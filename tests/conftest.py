@@ -1,4 +1,5 @@
-"""Fixtures shared by all tests: free loopback ports, a real Zenoh router process, settings for it.
+"""Fixtures shared by all tests: free loopback ports, a real Zenoh router process, settings for it,
+the reference data in tests/fixtures, the whole stack under supervisord.
 
 Everything runs on 127.0.0.1 with multicast scouting off (shared/runtime/bus.py never enables it).
 """
@@ -6,7 +7,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -14,21 +14,11 @@ from pathlib import Path
 
 import pytest
 
-from bench.common import free_port  # noqa: F401 (re-exported to the tests)
 from shared.runtime.config import Settings
+from tools.ports import free_port, wait_port  # noqa: F401 (re-exported to the tests)
 
 ROOT = Path(__file__).resolve().parents[1]
-REFERENCE = ROOT.parent / "shared" / "reference"
-
-
-def wait_port(port: int, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
 
 
 def service_env(router: str, **extra: str) -> dict[str, str]:
@@ -82,9 +72,8 @@ def settings(router_endpoint) -> Settings:
 
 @pytest.fixture
 def reference_dir() -> Path:
-    if not REFERENCE.is_dir():
-        pytest.skip("../shared/reference is not beside the repo")
-    return REFERENCE
+    """Reference data in the repo (tests/fixtures): ``sawyer/fk_reference.json``, with its licence."""
+    return FIXTURES
 
 
 @contextlib.contextmanager
