@@ -1,12 +1,24 @@
-"""Perception benchmark: per-frame processing time, p50/p99, for truth mode and camera mode.
+"""Perception benchmark: per-frame processing time (truth and camera mode), and 200 whole placements.
 
-`.venv/bin/python -m bench.perception [--frames N]` prints a table and writes
-bench/results/perception.json. Camera frames are rendered once up front (rendering is the
+`.venv/bin/python -m bench.perception [--frames N] [--placements N]` prints two tables and writes
+bench/results/perception.json; it exits with status 1 when the placement check fails.
+
+Timing (`--frames`, 0 skips it): camera frames are rendered once up front (rendering is the
 simulator's cost, not perception's) from one simulated placement (services/robot_sim) when it is
-importable, else from our own test scene (tests/perception/synthetic.py); the timed part is exactly what the service does per input: `PerceptionCore.on_skeleton`,
-`on_base_frame` (marker keypoints + features) and `on_overhead_frame` (cube detection), and,
-separately, the same plus decoding the msgpack payload. Floor (issue 4): camera mode <= 10 ms per
-frame at 320x240.
+importable, else from our own test scene (tests/perception/synthetic.py); the timed part is exactly
+what the service does per input: `PerceptionCore.on_skeleton`, `on_base_frame` (marker keypoints +
+features) and `on_overhead_frame` (cube detection), and, separately, the same plus decoding the
+msgpack payload. Floor (issue 4): camera mode <= 10 ms per frame at 320x240.
+
+Placements (`--placements`, default 200, 0 skips them; `--placement-seed`): random whole simulated
+placements (random cell, random participant) through the overhead camera and `ObjectDetector`
+(studies/placements.py; tests/perception/test_simulated_placement.py checks a handful). Never a
+report while the cube is in the hand. Every cube whose top the overhead camera sees at the end
+(>= 75 % of it, by segmentation) is detected once, after the release, in its cell, within 1 cm;
+cubes partly covered by the person's resting hand (the simulated rest pose lies over the far row)
+and cubes the person's own placement noise put in another cell are counted, not checked. Floors:
+none reported in the hand, no problem with a checked placement, at most 10 % covered and 5 % off
+the aimed cell, release-to-detection p95 < 2 s (sim time).
 """
 from __future__ import annotations
 
@@ -22,6 +34,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
+from bench.common import print_table  # noqa: E402
 from services.perception.pipeline import PerceptionCore  # noqa: E402
 from shared.runtime.config import Settings  # noqa: E402
 from shared.workcell.markers import CUBE_SIZE  # noqa: E402
@@ -101,19 +114,14 @@ def _sim_frames(width: int, height: int, n: int):
         sim.close()
 
 
-def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=600, help="timed frames per row")
-    ap.add_argument("--scene", choices=("auto", "sim", "synthetic"), default="auto",
-                    help="frames from services/robot_sim (auto: when importable) or our test scene")
-    args = ap.parse_args(argv)
+def timing(frames: int, scene: str) -> dict:
+    """Per-frame processing times: the rows of the first table and the camera-mode floor."""
     rows = []
 
     def row(name, ms, note=""):
         rows.append({"case": name, "frames": int(len(ms)), "p50_ms": float(np.percentile(ms, 50)),
                      "p99_ms": float(np.percentile(ms, 99)), "mean_ms": float(ms.mean()), "note": note})
 
-    scene = args.scene
     sim_data = {}
     if scene in ("auto", "sim"):
         for w, h in ((320, 240), (640, 480)):
@@ -125,40 +133,134 @@ def main(argv=None) -> dict:
             sim_data[(w, h)] = got
         scene = "sim" if sim_data else "synthetic"
     truth = PerceptionCore(Settings(perception={"source": "truth"}))
-    sks = sim_data[(320, 240)][2] if scene == "sim" else _skeletons(args.frames)
+    sks = sim_data[(320, 240)][2] if scene == "sim" else _skeletons(frames)
     if scene == "sim":  # the placement's skeletons again and again, with time running on
         period = sks[-1].t - sks[0].t + 1.0 / 30
         sks = [HumanSkeleton(**{**vars(sks[k % len(sks)]), "t": sks[k % len(sks)].t + period * (k // len(sks))})
-               for k in range(args.frames)]
-    row("truth mode: skeleton -> features", _time(truth.on_skeleton, sks, args.frames), "default sensing model")
+               for k in range(frames)]
+    row("truth mode: skeleton -> features", _time(truth.on_skeleton, sks, frames), "default sensing model")
     payloads = [s.encode() for s in sks]
     row("truth mode incl. msgpack decode", _time(lambda b: truth.on_skeleton(HumanSkeleton.decode(b)),
-                                                 payloads, args.frames))
+                                                 payloads, frames))
     for w, h in ((320, 240), (640, 480)):
         base, over = sim_data[(w, h)][:2] if scene == "sim" else _frames(w, h, 24)
         cam = PerceptionCore(Settings(perception={"source": "camera"}))
-        row(f"camera mode {w}x{h}: RGB-D -> features", _time(cam.on_base_frame, base, args.frames))
+        row(f"camera mode {w}x{h}: RGB-D -> features", _time(cam.on_base_frame, base, frames))
         enc = [f.encode() for f in base]
         row(f"camera mode {w}x{h} incl. decode", _time(lambda b: cam.on_base_frame(CameraFrame.decode(b)),
-                                                       enc, args.frames))
-        row(f"overhead detection {w}x{h}", _time(cam.on_overhead_frame, over, args.frames), "cube in view")
+                                                       enc, frames))
+        row(f"overhead detection {w}x{h}", _time(cam.on_overhead_frame, over, frames), "cube in view")
     cam320 = next(r for r in rows if r["case"] == "camera mode 320x240: RGB-D -> features")
-    result = {
-        "scene": scene,
-        "machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
-                    "cores": os.cpu_count()},
-        "rows": rows,
-        "floor": {"camera_320x240_ms": FLOOR_CAMERA_MS, "measured_p99_ms": cam320["p99_ms"],
-                  "met": cam320["p99_ms"] <= FLOOR_CAMERA_MS},
-    }
+    floor = {"camera_320x240_ms": FLOOR_CAMERA_MS, "measured_p99_ms": cam320["p99_ms"],
+             "met": cam320["p99_ms"] <= FLOOR_CAMERA_MS}
     print(f"frames from: {'services/robot_sim Simulator' if scene == 'sim' else 'tests/perception/synthetic.py'}")
     print(f"{'case':42s} {'frames':>6s} {'p50 ms':>8s} {'p99 ms':>8s} {'mean ms':>8s}")
     for r in rows:
         print(f"{r['case']:42s} {r['frames']:6d} {r['p50_ms']:8.3f} {r['p99_ms']:8.3f} {r['mean_ms']:8.3f}")
     print(f"floor: camera mode 320x240 <= {FLOOR_CAMERA_MS} ms per frame: p99 {cam320['p99_ms']:.2f} ms -> "
-          f"{'met' if result['floor']['met'] else 'NOT met'}")
+          f"{'met' if floor['met'] else 'NOT met'}")
+    return {"scene": scene, "rows": rows, "floor": floor}
+
+
+def placements(n: int, seed: int) -> dict:
+    """``n`` random whole simulated placements through the overhead camera (module docstring)."""
+    from services.robot_sim.sim import Simulator
+    from studies.placements import cube_top_visible_frac, placement_problems, whole_placement
+
+    settings = Settings()
+    grid = settings.grid
+    rng = np.random.default_rng(seed)
+    records = []
+    sim = Simulator(settings, cameras=False)
+    t0 = time.perf_counter()
+    try:
+        for k in range(n):
+            cell = (int(rng.integers(grid.n)), int(rng.integers(grid.m)))
+            participant = int(rng.integers(1000))
+            run = whole_placement(sim, cell, participant, seed=k)
+            landed = grid.cell_of(*run.truth[:2])
+            rec = {"k": k, "cell": list(cell), "participant": participant, "seed": k,
+                   "landed": list(landed) if landed is not None else None,
+                   "reported_in_hand": run.reported_in_hand, "detected_events": run.count("detected"),
+                   "delay_s": run.delay}
+            if landed != cell:
+                rec["kind"] = "off_cell"  # the person's own placement noise put it elsewhere
+            else:
+                rec["top_visible"] = cube_top_visible_frac(sim, grid)
+                if rec["top_visible"] < 0.75:
+                    rec["kind"] = "covered"  # by the person's resting hand
+                else:
+                    rec["kind"] = "checked"
+                    rec["problems"] = placement_problems(run, grid)
+                    first = run.detections[0][0] if run.detections else None
+                    rec["error_mm"] = float(np.linalg.norm(first.pos - run.truth)) * 1e3 if first else None
+            records.append(rec)
+            if (k + 1) % 50 == 0 or k + 1 == n:
+                print(f"  {k + 1}/{n} placements ({time.perf_counter() - t0:.0f} s)", flush=True)
+    finally:
+        sim.close()
+    wall = time.perf_counter() - t0
+    kind = lambda name: [r for r in records if r["kind"] == name]  # noqa: E731
+    checked, covered, off_cell = kind("checked"), kind("covered"), kind("off_cell")
+    in_hand = [r["k"] for r in records if r["reported_in_hand"]]
+    bad = [{"k": r["k"], "cell": r["cell"], "problems": r["problems"]} for r in checked if r["problems"]]
+    delays = np.array([r["delay_s"] for r in checked if r["delay_s"] is not None])
+    errors = np.array([r["error_mm"] for r in checked if r["error_mm"] is not None])
+    p95 = float(np.percentile(delays, 95)) if delays.size else float("nan")
+    floors = {
+        "reported_in_hand": {"limit": 0, "measured": len(in_hand), "met": not in_hand},
+        "checked_with_problems": {"limit": 0, "measured": len(bad), "met": not bad and bool(checked)},
+        "covered_by_resting_hand": {"limit": int(0.10 * n), "measured": len(covered),
+                                    "met": len(covered) <= 0.10 * n},
+        "off_the_aimed_cell": {"limit": int(0.05 * n), "measured": len(off_cell), "met": len(off_cell) <= 0.05 * n},
+        "release_to_detection_p95_s": {"limit": 2.0, "measured": p95, "met": p95 < 2.0},
+    }
+    summary = {
+        "placements": n, "checked": len(checked), "covered": len(covered), "off_cell": len(off_cell),
+        "reported_in_hand": in_hand, "problems": bad,
+        "delay_p50_s": float(np.median(delays)) if delays.size else None, "delay_p95_s": p95,
+        "delay_max_s": float(delays.max()) if delays.size else None,
+        "error_p50_mm": float(np.median(errors)) if errors.size else None,
+        "error_max_mm": float(errors.max()) if errors.size else None,
+        "wall_s": wall, "wall_per_placement_s": wall / max(n, 1),
+    }
+    met = all(f["met"] for f in floors.values())
+    print(f"\n{n} whole simulated placements (seed {seed}), overhead camera {settings.sim.camera_width}x"
+          f"{settings.sim.camera_height}, {wall:.0f} s ({wall / max(n, 1):.2f} s each)")
+    fmt = lambda v: "-" if v is None else f"{v:.3f}" if isinstance(v, float) else str(v)  # noqa: E731
+    print_table(("check", "measured", "limit", "met"),
+                [(name.replace("_", " "), fmt(f["measured"]), fmt(f["limit"]), "yes" if f["met"] else "NO")
+                 for name, f in floors.items()])
+    print(f"checked {len(checked)}: release-to-detection p50 {fmt(summary['delay_p50_s'])} s, "
+          f"max {fmt(summary['delay_max_s'])} s; position error p50 {fmt(summary['error_p50_mm'])} mm, "
+          f"max {fmt(summary['error_max_mm'])} mm")
+    if covered:
+        print(f"covered by the resting hand: {[(r['k'], tuple(r['cell'])) for r in covered]}")
+    for b in bad:
+        print(f"placement {b['k']} in cell {tuple(b['cell'])}: {'; '.join(b['problems'])}")
+    print(f"placement check: {'met' if met else 'NOT met'}")
+    return {"seed": seed, "summary": summary, "floors": floors, "met": met, "records": records}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=600, help="timed frames per row (0: no timing)")
+    ap.add_argument("--scene", choices=("auto", "sim", "synthetic"), default="auto",
+                    help="timing frames from services/robot_sim (auto: when importable) or our test scene")
+    ap.add_argument("--placements", type=int, default=200, help="whole simulated placements (0: none)")
+    ap.add_argument("--placement-seed", type=int, default=11, help="seed of the placements' cells and participants")
+    args = ap.parse_args(argv)
+    result = {"machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
+                          "cores": os.cpu_count()}}
+    if args.frames > 0:
+        result.update(timing(args.frames, args.scene))
+    if args.placements > 0:
+        result["placements"] = placements(args.placements, args.placement_seed)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(result, indent=2))
+    print(f"results written to {RESULTS}")
+    if "placements" in result and not result["placements"]["met"]:
+        raise SystemExit(1)
     return result
 
 

@@ -1,19 +1,19 @@
 """Perception on the simulator's own renders (services/robot_sim): whole placements, real cameras.
 
-Skipped when the simulator cannot be imported. Camera size: the simulator default, 320 x 240.
+Camera size: the simulator default, 320 x 240. 200 random whole placements are a study, not a test:
+`python -m bench.perception` runs them (studies/placements.py, shared with the test here).
 """
 import math
 
 import numpy as np
 import pytest
 
-sim_module = pytest.importorskip("services.robot_sim.sim", reason="services/robot_sim is not available")
-
-from services.perception.camera import FACE_MARKER_RADIUS, FACE_MODEL, MarkerKeypointDetector  # noqa: E402
-from services.perception.detection import ObjectDetector  # noqa: E402
-from services.perception.features import head_normal_from_quat  # noqa: E402
-from shared.runtime.config import Settings  # noqa: E402
-from shared.workcell.markers import CUBE_SIZE  # noqa: E402
+from services.perception.camera import FACE_MARKER_RADIUS, FACE_MODEL, MarkerKeypointDetector
+from services.perception.detection import ObjectDetector
+from services.perception.features import head_normal_from_quat
+from services.robot_sim.sim import Simulator
+from shared.runtime.config import Settings
+from studies.placements import cube_top_visible_frac, placement_problems, whole_placement
 
 SETTINGS = Settings()
 GRID = SETTINGS.grid
@@ -22,7 +22,7 @@ FPS = 30.0
 
 @pytest.fixture(scope="module")
 def sim():
-    s = sim_module.Simulator(SETTINGS, cameras=False)
+    s = Simulator(SETTINGS, cameras=False)
     yield s
     s.close()
 
@@ -137,75 +137,17 @@ def test_the_cube_is_found_in_the_right_cell_within_1_cm_in_200_of_200_random_pl
     assert beside_hand < 20
 
 
-def _whole_placement(sim, cell, participant, seed):
-    sim.reset(0)
-    plan = sim.start_placement(cell, participant_seed=participant, seed=seed)
-    det = ObjectDetector(SETTINGS.perception.detection, GRID)
-    detections = []
-    while sim.t < plan.t_done + SETTINGS.perception.detection.hand_veto_s + 0.5:
-        sim.step(1 / FPS, render=False)
-        msg = det.step(sim.render("overhead"))
-        if msg.detected:
-            detections.append((msg, bool(sim.objects().held_by_human[0])))
-    return plan, detections, sim.objects().pos[0]
+# a handful of whole placements over the grid: near and far rows, both edges, several participants
+PLACEMENTS = [((2, 3), 7, 42), ((4, 9), 3, 5), ((0, 5), 12, 9), ((1, 0), 4, 17), ((3, 7), 21, 3)]
 
 
-def _cube_top_visible_frac(sim):
-    """Fraction of the cube's top face the overhead camera sees (segmentation; test-only truth)."""
-    import mujoco
-
-    gid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_GEOM, f"{sim.objects().ids[0]}_geom")
-    assert gid >= 0
-    frame = sim.render("overhead")
-    seg = sim.renderer("overhead").segmentation(sim.data)[..., 0]
-    h, w = frame.depth.shape
-    vv, uu = np.mgrid[0:h, 0:w]
-    k, pose = frame.K, frame.world_from_camera
-    rays = np.stack([(uu - k[0, 2]) / k[0, 0], (vv - k[1, 2]) / k[1, 1], np.ones((h, w))], axis=-1)
-    z = pose[2, 3] + frame.depth * (rays @ pose[2, :3])
-    top = (seg == gid) & (np.abs(z - (GRID.table_z + CUBE_SIZE)) < 0.001)
-    face_px = (k[0, 0] * CUBE_SIZE / (pose[2, 3] - GRID.table_z - CUBE_SIZE)) ** 2
-    return float(top.sum()) / face_px
-
-
-def _check_placement(plan, detections, truth, cell):
-    assert detections, "the cube was never reported after the release"
-    assert all(not held for _, held in detections), "reported while the cube was in the hand"
-    first = detections[0][0]
-    assert first.event == "detected" and first.t > plan.t_release
-    assert first.cell == list(cell) and first.cell == list(GRID.cell_of(*truth[:2]))
-    assert np.linalg.norm(first.pos - truth) < 0.01
-    return first.t - plan.t_release
-
-
-@pytest.mark.parametrize("cell,participant,seed", [((2, 3), 7, 42), ((4, 9), 3, 5), ((0, 5), 12, 9)])
-def test_nothing_is_reported_while_the_cube_is_in_the_hand_and_it_is_found_after_release(
+@pytest.mark.parametrize("cell,participant,seed", PLACEMENTS)
+def test_a_whole_placement_is_detected_once_in_the_right_cell_after_release_never_in_the_hand(
         sim, cell, participant, seed):
-    plan, detections, truth = _whole_placement(sim, cell, participant, seed)
-    delay = _check_placement(plan, detections, truth, cell)
-    assert delay < 1.5
-
-
-@pytest.mark.slow
-def test_200_whole_simulated_placements_are_each_detected_once_in_the_right_cell_never_in_the_hand(sim):
-    """200 random whole placements. Never a report while the cube is in the hand. Every cube whose
-    top the overhead camera sees at the end (>= 75 % of it, by segmentation) is reported in its
-    cell within 1 cm; cubes partly covered by the person's resting hand (the simulated rest pose
-    lies over the far row) are counted, not checked."""
-    rng = np.random.default_rng(11)
-    delays, covered, missed_cell = [], [], 0
-    for k in range(200):
-        cell = (int(rng.integers(GRID.n)), int(rng.integers(GRID.m)))
-        plan, detections, truth = _whole_placement(sim, cell, int(rng.integers(1000)), k)
-        assert all(not held for _, held in detections), f"placement {k}: reported while in the hand"
-        if GRID.cell_of(*truth[:2]) != cell:
-            missed_cell += 1  # the person's own placement noise put it elsewhere
-            continue
-        if _cube_top_visible_frac(sim) < 0.75:
-            covered.append((k, cell))
-            continue
-        delays.append(_check_placement(plan, detections, truth, cell))
-    print(f"visible {len(delays)}, covered by the resting hand {covered}, off the aimed cell {missed_cell}, "
-          f"release-to-detection p50 {np.median(delays):.3f} s p95 {np.percentile(delays, 95):.3f} s")
-    assert len(covered) <= 20 and missed_cell <= 10
-    assert np.percentile(delays, 95) < 2.0
+    """The property `python -m bench.perception` checks over 200 random placements, on a few: every
+    report comes after the release (never while the cube is in the hand), exactly one `detected`
+    event and no `cleared`, in the aimed cell (where the cube really is) within 1 cm, < 1.5 s late."""
+    run = whole_placement(sim, cell, participant, seed)
+    assert cube_top_visible_frac(sim, GRID) >= 0.75, "the person's resting hand covers the cube"
+    assert placement_problems(run, GRID) == []
+    assert run.delay < 1.5
