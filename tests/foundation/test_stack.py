@@ -33,9 +33,34 @@ def project_processes(run_dir: Path) -> list[int]:
     return pids
 
 
-@pytest.fixture
-def stack(tmp_path):
-    with running_stack(tmp_path) as st:
+# first, before the module's shared stack starts: two stacks at once would only compete for the CPUs
+def test_handover_up_then_down_leaves_no_process_of_the_project_behind(tmp_path):
+    run_dir = tmp_path / "run"
+    overrides = ["--set", f"zenoh.router=tcp/127.0.0.1:{free_port()}", "--set", f"run_dir={run_dir}",
+                 "--set", f"control.port={free_port()}", "--set", f"control.db={tmp_path / 'h.db'}"]
+    up = subprocess.run([sys.executable, "-m", "tools.cli", "up", *overrides], cwd=ROOT,
+                        capture_output=True, text=True, timeout=180)
+    try:
+        assert up.returncode == 0, up.stderr
+        assert "stack is up" in up.stdout
+        assert len(project_processes(run_dir)) >= len(PROGRAMS) + 1
+        status = subprocess.run([sys.executable, "-m", "tools.cli", "status", *overrides], cwd=ROOT,
+                                capture_output=True, text=True, timeout=60)
+        assert status.returncode == 0 and status.stdout.count("RUNNING") == len(PROGRAMS)
+    finally:
+        down = subprocess.run([sys.executable, "-m", "tools.cli", "down", *overrides], cwd=ROOT,
+                              capture_output=True, text=True, timeout=60)
+    assert down.returncode == 0, down.stderr
+    deadline = time.monotonic() + 10
+    while project_processes(run_dir) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert project_processes(run_dir) == []
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    """One stack for the module's tests: a test that kills a service leaves it healthy again."""
+    with running_stack(tmp_path_factory.mktemp("stack")) as st:
         yield st
 
 
@@ -67,8 +92,7 @@ def test_a_service_killed_with_sigkill_is_restarted_and_seen_alive_again(stack):
 
 def test_a_third_party_zenoh_client_reads_project_topics_with_plain_msgpack(stack):
     cli = Path(sys.executable).parent / "zenoh"
-    if not cli.exists():
-        pytest.skip("zenoh-cli is not installed")
+    assert cli.exists(), "zenoh-cli (a test dependency, pyproject.toml) is not installed"
     key = Keys(stack.settings.workcell).heartbeat_all
     proc = subprocess.Popen(
         [str(cli), "--mode", "client", "--connect", stack.settings.zenoh.router,
@@ -85,26 +109,3 @@ def test_a_third_party_zenoh_client_reads_project_topics_with_plain_msgpack(stac
     payload = base64.b64decode(line.strip().split()[-1])
     beat = msgpack.unpackb(payload)
     assert beat["v"] == 1 and beat["service"] in SERVICES and "counters" in beat
-
-
-def test_handover_up_then_down_leaves_no_process_of_the_project_behind(tmp_path):
-    run_dir = tmp_path / "run"
-    overrides = ["--set", f"zenoh.router=tcp/127.0.0.1:{free_port()}", "--set", f"run_dir={run_dir}",
-                 "--set", f"control.port={free_port()}", "--set", f"control.db={tmp_path / 'h.db'}"]
-    up = subprocess.run([sys.executable, "-m", "tools.cli", "up", *overrides], cwd=ROOT,
-                        capture_output=True, text=True, timeout=180)
-    try:
-        assert up.returncode == 0, up.stderr
-        assert "stack is up" in up.stdout
-        assert len(project_processes(run_dir)) >= len(PROGRAMS) + 1
-        status = subprocess.run([sys.executable, "-m", "tools.cli", "status", *overrides], cwd=ROOT,
-                                capture_output=True, text=True, timeout=60)
-        assert status.returncode == 0 and status.stdout.count("RUNNING") == len(PROGRAMS)
-    finally:
-        down = subprocess.run([sys.executable, "-m", "tools.cli", "down", *overrides], cwd=ROOT,
-                              capture_output=True, text=True, timeout=60)
-    assert down.returncode == 0, down.stderr
-    deadline = time.monotonic() + 10
-    while project_processes(run_dir) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert project_processes(run_dir) == []
