@@ -47,7 +47,7 @@ def wait_trial(api, trial_id, timeout=400.0):
         trial = api.get(f"/trials/{trial_id}").json()
         if trial["status"] not in ("pending", "running"):
             return trial
-        time.sleep(0.5)
+        time.sleep(0.2)
     raise TimeoutError(f"trial {trial_id} still running after {timeout} s")
 
 
