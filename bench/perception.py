@@ -4,8 +4,8 @@
 bench/results/perception.json; it exits with status 1 when the placement check fails.
 
 Timing (`--frames`, 0 skips it): camera frames are rendered once up front (rendering is the
-simulator's cost, not perception's) from one simulated placement (services/robot_sim) when it is
-importable, else from our own test scene (tests/perception/synthetic.py); the timed part is exactly
+simulator's cost, not perception's) from one simulated placement (services/robot_sim; `--scene
+synthetic`: from the tests' own small scene, tests/perception/synthetic.py); the timed part is exactly
 what the service does per input: `PerceptionCore.on_skeleton`, `on_base_frame` (marker keypoints +
 features) and `on_overhead_frame` (cube detection), and, separately, the same plus decoding the
 msgpack payload. Floor (issue 4): camera mode <= 10 ms per frame at 320x240.
@@ -92,11 +92,9 @@ def _frames(width: int, height: int, n: int) -> tuple[list[CameraFrame], list[Ca
 
 
 def _sim_frames(width: int, height: int, n: int):
-    """Frames and skeletons of one simulated placement (services/robot_sim), or None without it."""
-    try:
-        from services.robot_sim.sim import Simulator
-    except Exception:  # the simulator is optional for this benchmark
-        return None
+    """Frames and skeletons of one simulated placement (services/robot_sim)."""
+    from services.robot_sim.sim import Simulator
+
     settings = Settings(sim={"camera_width": width, "camera_height": height})
     sim = Simulator(settings, cameras=False)
     try:
@@ -123,15 +121,9 @@ def timing(frames: int, scene: str) -> dict:
                      "p99_ms": float(np.percentile(ms, 99)), "mean_ms": float(ms.mean()), "note": note})
 
     sim_data = {}
-    if scene in ("auto", "sim"):
+    if scene == "sim":
         for w, h in ((320, 240), (640, 480)):
-            got = _sim_frames(w, h, 48)
-            if got is None:
-                if scene == "sim":
-                    raise SystemExit("services/robot_sim is not importable")
-                break
-            sim_data[(w, h)] = got
-        scene = "sim" if sim_data else "synthetic"
+            sim_data[(w, h)] = _sim_frames(w, h, 48)
     truth = PerceptionCore(Settings(perception={"source": "truth"}))
     sks = sim_data[(320, 240)][2] if scene == "sim" else _skeletons(frames)
     if scene == "sim":  # the placement's skeletons again and again, with time running on
@@ -245,8 +237,8 @@ def placements(n: int, seed: int) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=600, help="timed frames per row (0: no timing)")
-    ap.add_argument("--scene", choices=("auto", "sim", "synthetic"), default="auto",
-                    help="timing frames from services/robot_sim (auto: when importable) or our test scene")
+    ap.add_argument("--scene", choices=("sim", "synthetic"), default="sim",
+                    help="timing frames from services/robot_sim or from the tests' small scene")
     ap.add_argument("--placements", type=int, default=200, help="whole simulated placements (0: none)")
     ap.add_argument("--placement-seed", type=int, default=11, help="seed of the placements' cells and participants")
     args = ap.parse_args(argv)
