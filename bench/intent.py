@@ -21,10 +21,10 @@ import torch
 
 from bench.common import percentiles, print_table, write_results
 from services.intent.checkpoint import DEFAULT_CHECKPOINT, Checkpoint
-from services.intent.dataset import DATASETS, generate
+from studies.intent.dataset import DATASETS, generate
 from services.intent.model import CausalTransformer
 from services.intent.predictor import IntentPredictor
-from services.intent.train import TrainConfig, train_on
+from studies.intent.train import TrainConfig, train_on
 from shared.runtime.config import Settings
 from shared.contract.messages import Features
 

@@ -84,5 +84,5 @@ def find_checkpoint(path: Path | None, n: int, m: int) -> Path:
             if shape == (n, m):
                 return c
     raise FileNotFoundError(
-        f"no shipped intent checkpoint for a {n}x{m} grid; train one with `python -m services.intent.train "
+        f"no shipped intent checkpoint for a {n}x{m} grid; train one with `python -m studies.intent.train "
         f"--set grid.n={n} --set grid.m={m} [--set grid.cell=...] --out FILE` and set intent.checkpoint=FILE")

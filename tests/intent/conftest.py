@@ -2,7 +2,7 @@
 import pytest
 import torch
 
-from services.intent.train import TrainConfig, train_on
+from studies.intent.train import TrainConfig, train_on
 
 from tests.intent.synthetic import synthetic_set
 

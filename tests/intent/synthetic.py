@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.intent.data import PlacementSet
+from studies.intent.data import PlacementSet
 from services.perception.features import FEATURE_NAMES
 
 NAMES = list(FEATURE_NAMES)

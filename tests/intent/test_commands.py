@@ -3,7 +3,7 @@ import json
 
 import torch
 
-from services.intent import evaluate, train
+from studies.intent import evaluate, train
 from services.intent.checkpoint import Checkpoint
 
 from tests.intent.synthetic import synthetic_set

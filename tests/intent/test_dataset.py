@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from services.intent.dataset import DATASETS, DatasetSpec, generate, load_or_generate, record_placement
+from studies.intent.dataset import DATASETS, DatasetSpec, generate, load_or_generate, record_placement
 from services.perception.features import FEATURE_INDEX, FEATURE_SIZE, LAYOUT_VERSION
 from shared.runtime.config import Settings
 

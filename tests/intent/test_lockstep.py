@@ -1,39 +1,42 @@
 """In lockstep with the simulator and perception, the shipped model reads placements it never saw."""
-import pytest
 import torch
 
-from services.intent.predictor import IntentPredictor
-from services.perception.pipeline import PerceptionCore
+from services.robot_sim.sim import Simulator
 from shared.runtime.config import Settings
+from studies.lockstep import Lockstep
 
 torch.set_num_threads(1)
 
 
 def test_simulator_to_perception_to_intent_predicts_the_placed_cell_before_release():
-    sim_mod = pytest.importorskip("services.robot_sim.sim")
     settings = Settings()
-    sim = sim_mod.Simulator(settings, cameras=False)
-    perception, intent = PerceptionCore(settings), IntentPredictor(settings)
-    hits = []
+    # intent's measured inference time delays each heatmap (the harness's default charge)
+    harness = Lockstep(settings, Simulator(settings, cameras=False), detection=None, planner=None)
+    skeletons, features, heatmaps, hits = [], [], [], []
+
+    def run(t_end, dt):
+        for rec in harness.run_until(t_end, dt):
+            skeletons.extend(sk.t for sk in rec.sim.skeletons)
+            features.extend(rec.features)
+            heatmaps.extend(rec.heatmaps)
+
     try:
-        sim.reset(seed=0)
+        harness.reset(seed=0, keep_time=False)
         for k, cell in enumerate([(1, 2), (3, 8), (4, 5)]):
-            plan = sim.start_placement(cell, participant_seed=424242, seed=k)
-            last = None
-            while sim.t < plan.t_release:
-                for sk in sim.step(0.02).skeletons:
-                    feat = perception.on_skeleton(sk)
-                    if feat is not None:
-                        hm = intent.step(feat)
-                        assert hm is not None and hm.t == sk.t and hm.placement_id == feat.placement_id
-                        last = hm
+            plan = harness.sim.start_placement(cell, participant_seed=424242, seed=k)
+            run(plan.t_release, 0.02)
+            last = heatmaps[-1]
+            assert last.t < plan.t_release
             hits.append(abs(last.cell[0] - cell[0]) <= 1 and abs(last.cell[1] - cell[1]) <= 2)
-            while sim.t < plan.t_done + 0.2:  # the service keeps answering while the hand withdraws
-                for sk in sim.step(0.05).skeletons:
-                    feat = perception.on_skeleton(sk)
-                    if feat is not None:
-                        assert intent.step(feat) is not None
+            run(plan.t_done + 0.2, 0.05)  # the service keeps answering while the hand withdraws
     finally:
-        sim.close()
+        harness.close()
+    intent = harness.predictor
+    # every feature frame (each answering a skeleton) got its heatmap, stamped with the frame's t and
+    # placement; only the last one may still be in flight (delayed by its inference time)
+    assert intent.skipped == 0 and harness.counters.get("heatmaps_skipped", 0) == 0
+    assert set(f.t for f in features) <= set(skeletons)
+    assert len(features) - 1 <= len(heatmaps) <= len(features)
+    assert [(h.t, h.placement_id) for h in heatmaps] == [(f.t, f.placement_id) for f in features[:len(heatmaps)]]
     assert intent.resets - intent.rest_resets == 3  # one per placement (the stream has no gaps), plus rests
     assert sum(hits) >= 2, hits

@@ -3,10 +3,13 @@ import numpy as np
 import pytest
 import torch
 
-from services.intent.evaluate import predict_maps, weighted_maps
 from services.intent.predictor import IntentPredictor
-from shared.runtime.config import Settings
+from services.perception.pipeline import PerceptionCore
 from shared.contract.messages import Features, Heatmap
+from shared.runtime.config import Settings
+from studies.intent.evaluate import predict_maps, weighted_maps
+from studies.lockstep import Lockstep
+from studies.person import PersonSource
 
 torch.set_num_threads(1)
 
@@ -111,13 +114,8 @@ def test_a_reach_is_never_mistaken_for_rest(small_checkpoint):
 
 def frames_at_rest(settings, participant, seconds):
     """Feature frames of a simulated participant resting at the table, through truth-mode perception."""
-    from services.perception.pipeline import PerceptionCore
-    from services.robot_sim.person import Person
-    from services.robot_sim.world import layout_for
-
-    person = Person(settings.grid, layout_for(settings), participant_seed=participant)
     perception = PerceptionCore(settings)
     perception.reset(seed=participant)
-    frames = (perception.on_skeleton(person.pose(k / 30.0).skeleton(k / 30.0, person.style.side, 1))
-              for k in range(int(seconds * 30)))
-    return [f for f in frames if f is not None]
+    person = PersonSource(settings, participant_seed=participant, placement_id=1)
+    harness = Lockstep(settings, person, features=perception.on_skeleton, detection=None, intent=None, planner=None)
+    return [f for rec in harness.run_until(seconds, dt=person.dt) for f in rec.features]

@@ -3,9 +3,9 @@ import pytest
 import torch
 
 from services.intent.checkpoint import DEFAULT_CHECKPOINT, Checkpoint, find_checkpoint
-from services.intent.data import split_participants
-from services.intent.dataset import DATASETS, generate, participant_ids
-from services.intent.evaluate import evaluate_model
+from studies.intent.data import split_participants
+from studies.intent.dataset import DATASETS, generate, participant_ids
+from studies.intent.evaluate import evaluate_model
 from services.perception.features import FEATURE_SIZE, LAYOUT_VERSION
 
 torch.set_num_threads(1)
@@ -40,7 +40,7 @@ def test_the_shipped_checkpoint_meets_the_targets_on_the_test_participants(shipp
 
 def test_a_10_by_20_checkpoint_ships_too_and_serves_10_by_20_heatmaps():
     from services.intent.checkpoint import CHECKPOINT_DIR
-    from services.intent.dataset import record_placement
+    from studies.intent.dataset import record_placement
     from services.intent.predictor import IntentPredictor
     from shared.runtime.config import Settings
     from shared.contract.messages import Features, Heatmap

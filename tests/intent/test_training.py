@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 import torch
 
-from services.intent.data import PlacementSet, make_batch
-from services.intent.evaluate import POINT_NAMES, markdown_tables, point_indices, score, weighted_maps
+from studies.intent.data import PlacementSet, make_batch
+from studies.intent.evaluate import POINT_NAMES, markdown_tables, point_indices, score, weighted_maps
 from services.intent.model import FeatureNormalizer
-from services.intent.train import TrainConfig, feature_columns, train_model, train_on
+from studies.intent.train import TrainConfig, feature_columns, train_model, train_on
 from services.perception.features import FEATURE_SIZE, GROUP_SLICE, VELOCITY_SLICE
 
 from tests.intent.synthetic import synthetic_set

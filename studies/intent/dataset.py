@@ -1,16 +1,17 @@
 """Placement dataset generator: simulated participants recorded through perception's truth path.
 
 For each placement, the simulated person (services/robot_sim/person.py, the same kinematic model the
-simulator runs) places a cube on a cell; its skeleton at ``rates.skeleton_hz`` (30 Hz) goes through
-perception's truth-mode core (`PerceptionCore.on_skeleton`: the sensing model with keypoint noise,
-head-pose noise, dropouts, lost frames, swaps and latency, then the feature extractor), exactly the
-frames the intent service would receive. Nothing here re-implements the person or the
+simulator runs, as the lockstep source `studies.person.PersonSource`) places a cube on a cell; the
+lockstep harness (`studies.lockstep.Lockstep`, perception only) passes its skeleton at
+``rates.skeleton_hz`` (30 Hz) through perception's truth-mode core (`PerceptionCore.on_skeleton`: the
+sensing model with keypoint noise, head-pose noise, dropouts, lost frames, swaps and latency, then
+the feature extractor), exactly the frames the intent service would receive. Nothing here re-implements the person or the
 features.
 
 One recorded trajectory runs from the placement request (the first feature frame carrying the new
 ``placement_id``, where the intent service resets its state) to ``tail_s`` after the release; the
 perception path is warmed up for ``warmup_s`` before it so velocities are valid from the first frame,
-as they are in the running system. Stored per trajectory (services/intent/data.py): the frames, the
+as they are in the running system. Stored per trajectory (studies/intent/data.py): the frames, the
 true cell and cube position, the participant, and the frame indices of the hand's motion start
 (``t0``), the cube touching the table (``arrive``, in ``meta``) and the release.
 
@@ -19,7 +20,7 @@ Datasets (deterministic from their seed):
 - ``default``: 76 trajectories by 15 participants (the paper recorded 76), cells uniform on the grid;
 - ``large``: 600 trajectories by 60 participants.
 
-Command: ``python -m services.intent.dataset --name large --out var/intent/large.npz``.
+Command: ``python -m studies.intent.dataset --name large --out var/intent/large.npz``.
 """
 from __future__ import annotations
 
@@ -34,13 +35,16 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from services.intent.data import PlacementSet
 from shared.runtime.config import Settings
+from studies.intent.data import PlacementSet
+from studies.lockstep import Lockstep
+from studies.person import PersonSource
 
 GENERATOR_VERSION = 2
 #: the code a recorded trajectory depends on; a cached dataset recorded with other code is re-recorded
 SOURCES = ("services/robot_sim/person.py", "services/robot_sim/world.py", "services/perception/sensing.py",
-           "services/perception/features.py", "services/perception/pipeline.py", "services/intent/dataset.py")
+           "services/perception/features.py", "services/perception/pipeline.py", "studies/intent/dataset.py",
+           "studies/lockstep.py", "studies/person.py")
 
 
 def source_fingerprint() -> str:
@@ -73,38 +77,25 @@ def record_placement(settings: Settings, participant_seed: int, placement_seed: 
                      tail_s: float = 0.4, perception: Any = None) -> dict[str, Any]:
     """One placement of one participant, as the feature frames the intent service would receive."""
     from services.perception.pipeline import PerceptionCore
-    from services.robot_sim.person import Person
-    from services.robot_sim.world import layout_for
 
-    person = Person(settings.grid, layout_for(settings), participant_seed)
-    plan = person.plan(cell, t_request, placement_seed)
     if perception is None:
         perception = PerceptionCore(settings)
     perception.reset(seed=sensing_seed)
-    dt = 1.0 / settings.rates.skeleton_hz
     placement_id = 1 + placement_seed
-    f, valid, ts = [], [], []
-    k0 = int(np.ceil((t_request - warmup_s) / dt))
-    k_end = int(np.floor((plan.t_release + tail_s) / dt))
-    for k in range(k0, k_end + 1):
-        t = k * dt
-        sk = person.pose(t).skeleton(t, person.style.side,
-                                     placement_id if t >= t_request - 1e-9 else placement_id - 1)
-        feat = perception.on_skeleton(sk)
-        if feat is None:
-            continue  # a lost frame: perception publishes nothing for it
-        # the features carry the placement id of the measurement they describe (perception's latency
-        # delays the change by a frame): the trajectory starts where the intent service resets
-        if feat.placement_id == placement_id:
-            f.append(feat.f)
-            valid.append(feat.valid)
-            ts.append(feat.t)
-    ts_arr = np.asarray(ts)
+    person = PersonSource(settings, participant_seed, t=t_request - warmup_s, placement_id=placement_id - 1)
+    plan = person.start_placement(cell, seed=placement_seed, placement_id=placement_id, at=t_request)
+    harness = Lockstep(settings, person, features=perception.on_skeleton, detection=None, intent=None, planner=None)
+    # the features carry the placement id of the measurement they describe (perception's latency
+    # delays the change by a frame): the trajectory starts where the intent service resets
+    frames = [feat for rec in harness.run_until(plan.t_release + tail_s, dt=person.dt) for feat in rec.features
+              if feat.placement_id == placement_id]
+    ts_arr = np.array([feat.t for feat in frames])
 
     def first_at(t_event: float) -> int:
         return int(min(np.searchsorted(ts_arr, t_event - 1e-9), len(ts_arr) - 1))
 
-    return {"f": np.stack(f), "valid": np.stack(valid), "t": ts_arr - t_request, "cell": plan.cell,
+    return {"f": np.stack([feat.f for feat in frames]), "valid": np.stack([feat.valid for feat in frames]),
+            "t": ts_arr - t_request, "cell": plan.cell,
             "pos": plan.cube_pos, "participant": participant_seed, "release": first_at(plan.t_release),
             "t0": first_at(plan.t_start), "arrive": first_at(plan.t_arrive),
             "summary": {**plan.summary(), "t_request": t_request, "participant": participant_seed,
@@ -146,7 +137,7 @@ def generate(spec: DatasetSpec, settings: Settings | None = None, progress: bool
     from services.perception.features import FEATURE_NAMES, LAYOUT_VERSION
 
     meta = {
-        "generator": "services.intent.dataset", "version": GENERATOR_VERSION, "seed": spec.seed,
+        "generator": "studies.intent.dataset", "version": GENERATOR_VERSION, "seed": spec.seed,
         "sources": source_fingerprint(),
         "participants": spec.participants, "layout": LAYOUT_VERSION, "feature_names": list(FEATURE_NAMES),
         "skeleton_hz": settings.rates.skeleton_hz, "sensing": settings.perception.sensing.model_dump(),

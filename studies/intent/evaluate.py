@@ -8,7 +8,7 @@ accuracy (argmax == true cell) and the rate within the planner's tolerance (|di|
 
 Command::
 
-    python -m services.intent.evaluate --checkpoint services/intent/checkpoints/default.pt \\
+    python -m studies.intent.evaluate --checkpoint services/intent/checkpoints/default.pt \\
         --data var/intent/large.npz --ablations --doc docs/intent-evaluation.md
 
 ``--ablations`` trains, with the checkpoint's own training configuration and data split, the
@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from services.intent.checkpoint import Checkpoint
-from services.intent.data import PlacementSet
+from studies.intent.data import PlacementSet
 from services.intent.model import FeatureNormalizer
 
 POINTS = (0.25, 0.5, 0.75, 1.0)
@@ -132,7 +132,7 @@ def _repo_path(path: Path) -> str:
 def _load_data(args: argparse.Namespace, ckpt: Checkpoint) -> PlacementSet:
     if args.data:
         return PlacementSet.load(args.data)
-    from services.intent.dataset import load_or_generate
+    from studies.intent.dataset import load_or_generate
     from shared.runtime.config import Settings
 
     return load_or_generate(ckpt.dataset.get("name", "large"), Settings(grid=ckpt.grid), cache_dir=Path(args.cache),
@@ -140,7 +140,7 @@ def _load_data(args: argparse.Namespace, ckpt: Checkpoint) -> PlacementSet:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from services.intent import train as train_mod
+    from studies.intent import train as train_mod
 
     ap = argparse.ArgumentParser(description="evaluate an intent checkpoint on test participants")
     ap.add_argument("--checkpoint", type=Path, default=None, help="default: the shipped default.pt")
@@ -222,7 +222,7 @@ def write_doc(path: Path, ckpt: Checkpoint, ds: PlacementSet, test: PlacementSet
     lines = [
         "# Intent model: evaluation on test participants",
         "",
-        "Written by `python -m services.intent.evaluate` (services/intent/README.md gives the exact "
+        "Written by `python -m studies.intent.evaluate` (services/intent/README.md gives the exact "
         "commands); do not edit by hand.",
         "",
         f"- checkpoint: `{results['checkpoint']}` ({ckpt.arch}, hidden {ckpt.model_kwargs.get('hidden')}, "

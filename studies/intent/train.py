@@ -1,11 +1,11 @@
 """Training command for the intent model (seeded, progress bar, early stopping on validation).
 
-    python -m services.intent.train --dataset large --out services/intent/checkpoints/default.pt
+    python -m studies.intent.train --dataset large --out services/intent/checkpoints/default.pt
 
 trains on the training participants of a dataset (``--data FILE.npz`` or a generated ``--dataset``
 name, cached under ``--cache``), stops early when the validation loss has not improved for
 ``--patience`` epochs, keeps the best epoch and writes a checkpoint with its configuration, feature
-normalisation and metrics (validation and test, services/intent/evaluate.py). Same seed, same data,
+normalisation and metrics (validation and test, studies/intent/evaluate.py). Same seed, same data,
 same checkpoint.
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ import torch
 from tqdm import tqdm
 
 from services.intent.checkpoint import Checkpoint
-from services.intent.data import PlacementSet, make_batch
+from studies.intent.data import PlacementSet, make_batch
 from services.intent.labels import placement_loss
 from services.intent.model import FeatureNormalizer, build_model
 
@@ -137,7 +137,7 @@ def train_model(train: PlacementSet, val: PlacementSet, cfg: TrainConfig, progre
 def train_on(ds: PlacementSet, cfg: TrainConfig, progress: bool = True,
              dataset_info: dict[str, Any] | None = None) -> tuple[Checkpoint, dict[str, Any]]:
     """Split ``ds`` by participant (cfg.split_seed), train on train, stop early on val, score val+test."""
-    from services.intent.evaluate import evaluate_model
+    from studies.intent.evaluate import evaluate_model
 
     tr, va, te = ds.split_by_participant(cfg.split_seed)
     info = {**(dataset_info or {}), "seed": ds.meta.get("seed"), "sources": ds.meta.get("sources"),
@@ -175,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
         ds = PlacementSet.load(args.data)
         info = {"name": str(args.data)}
     else:
-        from services.intent.dataset import load_or_generate
+        from studies.intent.dataset import load_or_generate
         ds = load_or_generate(args.dataset, settings=settings, cache_dir=args.cache, progress=not args.no_progress)
         info = {"name": args.dataset}
     if ds.shape != (settings.grid.n, settings.grid.m):
