@@ -1,27 +1,69 @@
 """End to end in the simulator (lockstep, in-process): the planner picks up the person's cube.
 
-The harness stands in for perception and intent with oracles built from the simulator's truth, so
-this tests the planner and its contract with robot_sim, not prediction: the heatmap names the true
-cell with p_hat rising over the reach; the detection fires 0.1 s after the cube rests on the table.
-Outputs take effect at their ``available_t`` (the latency charge). The simulator's trial events
-reach the planner first in each step, as the service subscribes to them (``tell_planner``).
+The lockstep harness (studies/lockstep.py) runs the simulator and the planner core; perception and
+intent are oracles built from the simulator's truth, so this tests the planner and its contract with
+robot_sim, not prediction: the heatmap names the true cell with p_hat rising over the reach; the
+detection fires 0.1 s after the cube rests on the table. Outputs take effect at their ``available_t``
+(the latency charge); the oracles cost no sim time. The simulator's trial events reach the planner
+first in each step, as the service subscribes to them (``tell_planner``).
 """
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from services.planner.motion import InProcessOmpl, MotionPlanner
-from services.planner.policy import ActionManager
-from shared.workcell import arm
+from services.perception.features import FEATURE_SIZE
+from services.robot_sim.sim import Simulator
+from shared.contract.messages import Features, Heatmap, ObjectDetection
 from shared.runtime.config import Settings
+from shared.workcell import arm
 from shared.workcell.markers import CUBE_SIZE
-from shared.contract.messages import Heatmap, ObjectDetection
-
-sim_module = pytest.importorskip("services.robot_sim.sim")
-executor_module = pytest.importorskip("services.robot_sim.executor")
+from studies.lockstep import Lockstep
 
 NO_IRREGULARITIES = {"hesitate": False, "change": False, "distract": False}
+
+
+class Truth:
+    """Perception and intent oracles from the simulator's truth, for the placement in ``plan``."""
+
+    def __init__(self, settings: Settings, guess_cell=None) -> None:
+        self.grid = settings.grid
+        self.guess_cell = None if guess_cell is None else tuple(guess_cell)
+        self.stale_cell = None  # before the reach starts, a heatmap confident about this cell
+
+    def placement(self, plan, cell) -> None:
+        self.plan, self.cell = plan, tuple(cell)
+        self.resting_since, self.detected = None, False
+
+    def features(self, sk) -> Features:
+        """One frame per skeleton, stamped with its t (the intent oracle needs nothing else)."""
+        return Features(t=sk.t, f=np.full(FEATURE_SIZE, np.nan, np.float32), valid=np.zeros(FEATURE_SIZE, bool),
+                        placement_id=sk.placement_id)
+
+    def intent(self, feat: Features) -> Heatmap | None:
+        plan = self.plan
+        if feat.t >= plan.t_start:
+            guess = self.cell if self.guess_cell is None else self.guess_cell
+            p_hat = 0.9 * float(np.clip((feat.t - plan.t_start) / (plan.t_release - plan.t_start), 0, 1))
+        elif self.stale_cell is not None:
+            guess, p_hat = self.stale_cell, 0.9
+        else:
+            return None
+        p = np.zeros(self.grid.shape, np.float32)
+        p[guess] = p_hat
+        return Heatmap(t=feat.t, p=p, p_bar=p, p_hat=p_hat, cell=list(guess))
+
+    def detection(self, ob) -> ObjectDetection | None:
+        g = self.grid
+        resting = [k for k in range(len(ob.ids)) if not ob.held_by_human[k] and not ob.held_by_robot[k]
+                   and abs(ob.pos[k][2] - g.table_z - CUBE_SIZE / 2) < 0.003 and g.cell_of(*ob.pos[k][:2]) is not None]
+        if resting and self.resting_since is None:
+            self.resting_since = ob.t
+        if not resting or self.detected or ob.t - self.resting_since < 0.1:
+            return None
+        self.detected = True
+        pos = ob.pos[resting[0]]
+        return ObjectDetection(t=ob.t, detected=True, event="detected", pos=pos, cell=list(g.cell_of(pos[0], pos[1])))
 
 
 def run_placement(mode: str, cell=(2, 3), participant_seed=7, seed=42, horizon=9.0, reset_then_cell=None,
@@ -35,86 +77,53 @@ def run_placement(mode: str, cell=(2, 3), participant_seed=7, seed=42, horizon=9
     None, the manager's counters); with ``then_cell`` the events are the second placement's and
     ``events["first"]`` holds the first one's. With ``guess_cell`` the heatmap names that cell
     instead of the true one (a wrong prediction the definitive action has to correct)."""
-    settings = Settings(planner={"mode": mode, "ompl_process": False}, sim={"cameras": False})
-    sim = sim_module.Simulator(settings, cameras=False)
+    settings = Settings(planner={"mode": mode, "ompl_process": False}, sim={"cameras": False},
+                        perception={"detection": {"source": "truth"}})  # the detection oracle reads sim/objects
+    truth = Truth(settings, guess_cell)
+    harness = Lockstep(settings, Simulator(settings, cameras=False), features=truth.features,
+                       detection=truth.detection, intent=truth.intent, intent_latency=0.0, tell_planner=tell_planner)
+    sim = harness.sim
     try:
-        sim.reset(0)
-        manager = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()))
+        harness.reset(0, keep_time=False)
         plan = sim.start_placement(cell, participant_seed=participant_seed, seed=seed, force=NO_IRREGULARITIES)
-        pending, events, rejected, sent = [], {}, [], []
-        resting_since = None
-        detected = False
+        truth.placement(plan, cell)
+        events, rejected, sent = {}, [], []
         t_reset = None
         first_events = None
-        n, m = settings.grid.shape
         while sim.t < plan.t_done + horizon:
             if reset_then_cell is not None and t_reset is None and sent and sent[0].kind == "predictive" \
                     and sim.t >= 0.5 * (sent[0].times[0] + sent[0].times[-1]):
                 assert sim.robot_state().trajectory_id == sent[0].id  # really mid-motion
-                sim.reset(0, keep_time=True)
+                harness.reset(0, keep_time=True)  # robot_sim drops the trajectories it has not picked up yet
                 t_reset = sim.t
-                pending = []  # robot_sim drops the trajectories it has not picked up yet
                 cell = tuple(reset_then_cell)
                 plan = sim.start_placement(cell, participant_seed=participant_seed, seed=seed + 1,
                                            force=NO_IRREGULARITIES)
-                events, resting_since, detected = {}, None, False
-            out = sim.step(0.01)
-            for ev in out.events:
+                truth.placement(plan, cell)
+                events = {}
+            rec = harness.step(0.01)
+            for ev in rec.sim.events:
                 events.setdefault(ev.event, ev.t)
                 if ev.event == "trajectory_rejected":
                     rejected.append(ev.data)
-                if tell_planner:
-                    pending += manager.on_trial_event(ev)
-            for rs in out.robot_states:
-                manager.on_robot_state(rs)
-            for sk in out.skeletons:
-                manager.on_skeleton(sk)
-                guess, p_hat = None, 0.0
-                if sk.t >= plan.t_start:
-                    guess = cell if guess_cell is None else tuple(guess_cell)
-                    p_hat = 0.9 * float(np.clip((sk.t - plan.t_start) / (plan.t_release - plan.t_start), 0, 1))
-                elif then_cell is not None and ("grasp" in events or first_events is not None):
-                    guess, p_hat = (tuple(first_cell) if first_events is not None else cell), 0.9  # stale
-                if guess is not None:
-                    p = np.zeros((n, m), np.float32)
-                    p[guess] = p_hat
-                    pending += manager.on_heatmap(Heatmap(t=sk.t, p=p, p_bar=p, p_hat=p_hat, cell=list(guess)))
-            for ob in out.objects:
-                resting = [k for k in range(len(ob.ids)) if not ob.held_by_human[k] and not ob.held_by_robot[k]
-                           and abs(ob.pos[k][2] - settings.grid.table_z - CUBE_SIZE / 2) < 0.003
-                           and settings.grid.cell_of(*ob.pos[k][:2]) is not None]
-                if resting and resting_since is None:
-                    resting_since = ob.t
-                if resting and not detected and ob.t - resting_since >= 0.1:
-                    detected = True
-                    pos = ob.pos[resting[0]]
-                    events.setdefault("detected", ob.t)
-                    pending += manager.on_detection(ObjectDetection(
-                        t=ob.t, detected=True, event="detected", pos=pos,
-                        cell=list(settings.grid.cell_of(pos[0], pos[1]))))
-            pending += manager.tick(sim.t)
-            sim.planner_alive()
-            due = [o for o in pending if o.available_t <= sim.t + 1e-9]
-            pending = [o for o in pending if o.available_t > sim.t + 1e-9]
-            for o in due:
-                if o.trajectory is not None:
-                    sent.append(o.trajectory)
-                    try:
-                        sim.submit_trajectory(o.trajectory)
-                    except executor_module.TrajectoryRejected:
-                        pass  # as in the service: the running motion goes on, the event tells why
+            for det in rec.detections:
+                events.setdefault("detected", det.t)
+            sent += [o.trajectory for o in rec.outputs if o.trajectory is not None]
+            if then_cell is not None and first_events is None and "grasp" in events:
+                truth.stale_cell = cell  # the first cell, until the person starts the next reach
             if "returned_ready" in events and events["returned_ready"] > events.get("grasp", np.inf):
                 if then_cell is None or first_events is not None:
                     break
-                first_events, first_cell, cell = events, cell, tuple(then_cell)
+                first_events, cell = events, tuple(then_cell)
                 plan = sim.start_placement(cell, participant_seed=participant_seed, seed=seed + 2,
                                            force=NO_IRREGULARITIES)
-                events, resting_since, detected = {}, None, False
+                truth.placement(plan, cell)
+                events = {}
         if first_events is not None:
             events["first"] = first_events
-        return plan, events, rejected, sent, t_reset, dict(manager.counters)
+        return plan, events, rejected, sent, t_reset, dict(harness.planner.counters)
     finally:
-        sim.close()
+        harness.close()
 
 
 @pytest.mark.slow
