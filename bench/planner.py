@@ -90,33 +90,37 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def action_timings(seed: int, n: int = 30) -> dict:
-    """Planning wall time of whole actions from the ready pose: predictive, definitive, return."""
-    from services.planner.motion import InProcessOmpl, MotionPlanner
-    from services.planner.policy import ActionManager
+    """Planning wall time of whole actions from the ready pose: predictive, definitive, return
+    (the planner core alone on the lockstep harness, fed scripted messages)."""
     from shared.workcell import arm
     from shared.runtime.config import Settings
     from shared.contract.messages import Heatmap, ObjectDetection, RobotState
+    from studies.lockstep import Lockstep, planner_core
 
     settings = Settings(planner={"ompl_process": False})
     cache = build_goal_cache(settings.grid, settings.planner.traverse_height, settings.planner.pregrasp_clearance,
                              traverse_offset=(settings.planner.traverse_offset_near, settings.planner.traverse_offset_far))
+
+    def planner_only() -> Lockstep:
+        return Lockstep(settings, features=None, detection=None, intent=None, planner=planner_core(settings, cache))
+
     rng = np.random.default_rng(seed)
     pred, defi, ret = [], [], []
     for k in range(n):
-        m = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()), cache)
-        m.on_robot_state(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7)))  # no predictive action while holding
+        h = planner_only()
+        h.publish(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7)))  # no predictive action while holding
         cell = [int(rng.integers(settings.grid.n)), int(rng.integers(settings.grid.m))]
         p = np.zeros(settings.grid.shape, np.float32)
         p[tuple(cell)] = 0.8
-        (o,) = m.on_heatmap(Heatmap(t=1.0, p=p, p_bar=p, p_hat=0.8, cell=cell))
+        (o,) = h.publish(Heatmap(t=1.0, p=p, p_bar=p, p_hat=0.8, cell=cell))
         pred.append(o.planning_wall_s)
-        m2 = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()), cache)
-        m2.on_robot_state(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7), holding=True))
+        h2 = planner_only()
+        h2.publish(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7), holding=True))
         x, y = settings.grid.cell_center(*cell)
-        (o,) = m2.on_detection(ObjectDetection(t=1.0, detected=True, event="detected",
-                                               pos=np.array([x, y, 0.0127]), cell=cell))
+        (o,) = h2.publish(ObjectDetection(t=1.0, detected=True, event="detected",
+                                          pos=np.array([x, y, 0.0127]), cell=cell))
         defi.append(o.planning_wall_s)
-        (o,) = m2.tick(o.trajectory.times[-1] + 0.01)
+        (o,) = h2.planner.tick(o.trajectory.times[-1] + 0.01)
         ret.append(o.planning_wall_s)
     ms = lambda v, q: float(np.percentile(np.array(v) * 1e3, q))  # noqa: E731
     return {"n": n, "predictive_ms_p50": ms(pred, 50), "predictive_ms_p99": ms(pred, 99),
