@@ -1,7 +1,7 @@
 """Trial orchestration (no Zenoh): reset the sim, set the planner's mode, run the placements.
 
 `TrialRunner.run` drives one trial through a `Workcell` port (the Zenoh implementation is in
-service.py; an in-process one can drive the same runner in lockstep). Everything the workcell reports
+service.py; the in-process one, on the lockstep harness, is studies/workcell.py `InProcessWorkcell`). Everything the workcell reports
 (trial events, detections, planner status, object truth, robot state, services going offline) is
 handed to `TrialRunner.feed` from any thread; the runner turns it into one `PlacementLog` per
 placement, computes the metrics and stores placement, metrics and events in one transaction.
