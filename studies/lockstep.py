@@ -48,7 +48,8 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
 from services.robot_sim.executor import TrajectoryRejected
-from shared.contract.messages import Features, Heatmap, ObjectDetection, Trajectory
+from shared.contract.messages import (Features, Heatmap, HumanSkeleton, ObjectDetection, RobotState, Trajectory,
+                                      TrialEvent)
 from shared.runtime.config import Settings
 
 if TYPE_CHECKING:  # the planner stack is imported only by a harness that runs the planner
@@ -59,6 +60,9 @@ if TYPE_CHECKING:  # the planner stack is imported only by a harness that runs t
 Latency = float | Literal["wall"]
 CORE = "core"
 Stage = Callable[[Any], Any]
+#: the planner's step function for each message it reads
+PLANNER_INPUTS = {TrialEvent: "on_trial_event", RobotState: "on_robot_state", HumanSkeleton: "on_skeleton",
+                  Heatmap: "on_heatmap", ObjectDetection: "on_detection"}
 
 
 def planner_core(settings: Settings, goals: GoalCache | None = None) -> ActionManager:
@@ -106,7 +110,12 @@ def timed(stage: Stage, msg: Any) -> tuple[Any, float]:
 
 
 class Lockstep:
-    """Steps a source and the cores on sim time (module docstring); not thread-safe, one owner."""
+    """Steps a source and the cores on sim time (module docstring); not thread-safe, one owner.
+
+    The cores it built are ``perception`` (`PerceptionCore`), ``predictor`` (`IntentPredictor`) and
+    ``planner`` (`ActionManager`), None where a stage is an oracle or left out; ``counters`` counts
+    the inputs a stage answered with nothing (``no_features``: lost frames, ``no_detections``,
+    ``no_heatmaps``: unusable frames)."""
 
     def __init__(self, settings: Settings, source: Any = None, *, features: Stage | str | None = CORE,
                  detection: Stage | str | None = CORE, intent: Stage | str | None = CORE,
@@ -162,9 +171,13 @@ class Lockstep:
     def reset(self, seed: int = 0, keep_time: bool = True, participant_seed: int = 0,
               style: dict | None = None) -> None:
         """Reset the simulator; the trajectories it has not picked up yet are dropped (as robot_sim
-        does); messages already in flight still arrive."""
+        does). With the clock kept, messages already in flight still arrive; a clock restarted at 0
+        drops them (they belong to the old timeline)."""
         self.sim.reset(seed, keep_time=keep_time, participant_seed=participant_seed, style=style)
-        self._outputs = [o for o in self._outputs if o.trajectory is None]
+        self._outputs = [o for o in self._outputs if o.trajectory is None and keep_time]
+        if not keep_time:
+            self._in_flight.clear()
+            self.perception_worker.free_t = self.intent_worker.free_t = float("-inf")
 
     def set_mode(self, mode: str) -> list[Output]:
         """Switch the planner to ``mode`` at the current sim time (a return to ready may follow)."""
@@ -193,16 +206,12 @@ class Lockstep:
             self.sim.planner_alive()
         return rec
 
-    def run_until(self, t_end: float, dt: float | None = None,
-                  until: Callable[[StepRecord], bool] | None = None) -> list[StepRecord]:
-        """Step until sim time ``t_end`` (the last step is shortened to land on it) or until
-        ``until(record)`` holds; returns the records."""
+    def run_until(self, t_end: float, dt: float | None = None) -> list[StepRecord]:
+        """Step until sim time ``t_end`` (the last step is shortened to land on it); the records."""
         dt = self.dt if dt is None else dt
         recs = []
         while self.t < t_end - 1e-9:
             recs.append(self.step(min(dt, t_end - self.t)))
-            if until is not None and until(recs[-1]):
-                break
         return recs
 
     def close(self) -> None:
@@ -212,30 +221,30 @@ class Lockstep:
     # ---- internals --------------------------------------------------------------------------------
     def _perceive(self, out: Any) -> None:
         """Perception, then intent, on this step's inputs in arrival order (one perception worker)."""
-        frames = getattr(out, "frames", [])
         cfg = self.settings.perception
         if self.camera_features and self.perception is not None:
             for ev in out.events:  # camera frames carry no placement id: the service takes it from here
                 if ev.event == "placement_start":
                     self.perception.set_placement(ev.placement_id)
-        inputs = []
-        if self.features is not None:
-            inputs += [(m.t, 0, m) for m in (
-                [f for f in frames if f.name == cfg.keypoints.camera] if self.camera_features else out.skeletons)]
-        if self.detection is not None:
-            inputs += [(m.t, 1, m) for m in (
-                [f for f in frames if f.name == cfg.detection.camera] if self.camera_detection else out.objects)]
-        for t, kind, msg in sorted(inputs, key=lambda x: (x[0], x[1])):
-            result, wall = timed(self.features if kind == 0 else self.detection, msg)
-            if result is None:
-                self._count("frames_lost" if kind == 0 else "detections_none")
+
+        def camera(name: str) -> list:
+            return [f for f in out.frames if f.name == name]
+
+        streams = ((self.features, "features", camera(cfg.keypoints.camera) if self.camera_features else out.skeletons),
+                   (self.detection, "detections", camera(cfg.detection.camera) if self.camera_detection else out.objects))
+        inputs = [(msg.t, k, msg) for k, (stage, _, msgs) in enumerate(streams) if stage is not None for msg in msgs]
+        for t, k, msg in sorted(inputs, key=lambda x: x[:2]):
+            stage, kind, _ = streams[k]
+            result, wall = timed(stage, msg)
+            if result is None:  # a lost frame (nothing published)
+                self._count(f"no_{kind}")
                 continue
             ready = self.perception_worker.done(t, wall)
-            self._in_flight_push(ready, "features" if kind == 0 else "detections", result)
-            if kind == 0 and self.intent is not None:
+            self._in_flight_push(ready, kind, result)
+            if kind == "features" and self.intent is not None:
                 heatmap, wall = timed(self.intent, result)
                 if heatmap is None:
-                    self._count("heatmaps_skipped")
+                    self._count("no_heatmaps")
                     continue
                 self._in_flight_push(self.intent_worker.done(ready, wall), "heatmaps", heatmap)
 
@@ -250,10 +259,7 @@ class Lockstep:
                 self._queue(self._to_planner(msg))
 
     def _to_planner(self, msg: Any) -> list[Output]:
-        p = self.planner
-        handler = {"RobotState": p.on_robot_state, "HumanSkeleton": p.on_skeleton, "Heatmap": p.on_heatmap,
-                   "ObjectDetection": p.on_detection, "TrialEvent": p.on_trial_event}[type(msg).__name__]
-        return handler(msg) or []
+        return getattr(self.planner, PLANNER_INPUTS[type(msg)])(msg) or []  # state updates return None
 
     def _queue(self, outputs: list[Output]) -> list[Output]:
         if self.sim is not None:

@@ -1,8 +1,8 @@
 """The simulated person alone as a lockstep source: skeletons, no physics, no robot, no rendering.
 
-`PersonSource` has the part of the `Simulator` step interface the harness reads (``t``, ``step``
-returning the messages that fell due) and runs robot_sim's own `Person` (services/robot_sim/person.py),
-so intent datasets and person-driven tests see the skeleton stream the simulator would publish,
+`PersonSource` has the part of the `Simulator` interface the harness reads (``t``, ``step``
+returning the simulator's `StepOutput` of the messages that fell due) and runs robot_sim's own
+`Person` (services/robot_sim/person.py), so intent datasets and person-driven tests see the skeleton stream the simulator would publish,
 at a fraction of the cost. Skeletons come at ``rates.skeleton_hz`` on whole multiples of the period
 (``t = k / hz``), the first one at or after the start time.
 
@@ -13,28 +13,18 @@ at a fraction of the cost. Skeletons come at ``rates.skeleton_hz`` on whole mult
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
 from services.robot_sim.person import Person, PersonStyle, PlacementPlan
+from services.robot_sim.sim import StepOutput
 from services.robot_sim.world import layout_for
-from shared.contract.messages import HumanSkeleton
+from shared.contract.messages import Clock
 from shared.runtime.config import Settings
 
 
-@dataclass
-class PersonStep:
-    """What one `PersonSource.step` produced (the fields of the simulator's step output)."""
-
-    t: float
-    skeletons: list[HumanSkeleton] = field(default_factory=list)
-    events: list[Any] = field(default_factory=list)
-    robot_states: list[Any] = field(default_factory=list)
-    objects: list[Any] = field(default_factory=list)
-    frames: list[Any] = field(default_factory=list)
-
-
 class PersonSource:
+    """One participant at the table, stepped on sim time; `start_placement` plans their next reach."""
+
     cameras_on = False
 
     def __init__(self, settings: Settings, participant_seed: int = 0, style: dict[str, Any] | None = None,
@@ -61,10 +51,11 @@ class PersonSource:
         self._announce = (at, placement_id if placement_id is not None else (self.placement_id or 0) + 1)
         return self.plan
 
-    def step(self, duration: float) -> PersonStep:
+    def step(self, duration: float) -> StepOutput:
+        """The skeletons due within the next ``duration`` of sim time (the simulator's step output)."""
         self._t += float(duration)
         k_end = math.floor(self._t / self.dt + 1e-9)
-        out = PersonStep(t=self._t)
+        out = StepOutput(t=self._t, clock=Clock(t=self._t, mode="lockstep"))
         side = self.person.style.side
         for k in range(self._next_k, k_end + 1):
             t = k * self.dt

@@ -34,7 +34,7 @@ def test_simulator_to_perception_to_intent_predicts_the_placed_cell_before_relea
     intent = harness.predictor
     # every feature frame (each answering a skeleton) got its heatmap, stamped with the frame's t and
     # placement; only the last one may still be in flight (delayed by its inference time)
-    assert intent.skipped == 0 and harness.counters.get("heatmaps_skipped", 0) == 0
+    assert intent.skipped == 0 and "no_heatmaps" not in harness.counters
     assert set(f.t for f in features) <= set(skeletons)
     assert len(features) - 1 <= len(heatmaps) <= len(features)
     assert [(h.t, h.placement_id) for h in heatmaps] == [(f.t, f.placement_id) for f in features[:len(heatmaps)]]
