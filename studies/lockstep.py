@@ -153,7 +153,7 @@ class Lockstep:
             self.predictor = IntentPredictor(settings)
             intent = self.predictor.step
         self.features, self.detection, self.intent = features, detection, intent
-        self.planner: ActionManager | None = planner_core(settings) if planner == CORE else planner  # type: ignore[assignment]
+        self.planner = planner_core(settings) if planner == CORE else planner
         self.tell_planner = tell_planner
         self.perception_worker = Worker(perception_latency)
         self.intent_worker = Worker(intent_latency)
@@ -230,8 +230,9 @@ class Lockstep:
         def camera(name: str) -> list:
             return [f for f in out.frames if f.name == name]
 
-        streams = ((self.features, "features", camera(cfg.keypoints.camera) if self.camera_features else out.skeletons),
-                   (self.detection, "detections", camera(cfg.detection.camera) if self.camera_detection else out.objects))
+        keypoint_input = camera(cfg.keypoints.camera) if self.camera_features else out.skeletons
+        object_input = camera(cfg.detection.camera) if self.camera_detection else out.objects
+        streams = ((self.features, "features", keypoint_input), (self.detection, "detections", object_input))
         inputs = [(msg.t, k, msg) for k, (stage, _, msgs) in enumerate(streams) if stage is not None for msg in msgs]
         for t, k, msg in sorted(inputs, key=lambda x: x[:2]):
             stage, kind, _ = streams[k]

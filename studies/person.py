@@ -2,9 +2,10 @@
 
 `PersonSource` has the part of the `Simulator` interface the harness reads (``t``, ``step``
 returning the simulator's `StepOutput` of the messages that fell due) and runs robot_sim's own
-`Person` (services/robot_sim/person.py), so intent datasets and person-driven tests see the skeleton stream the simulator would publish,
-at a fraction of the cost. Skeletons come at ``rates.skeleton_hz`` on whole multiples of the period
-(``t = k / hz``), the first one at or after the start time.
+`Person` (services/robot_sim/person.py), so intent datasets and person-driven tests see the
+skeleton stream the simulator would publish, at a fraction of the cost. Skeletons come at
+``rates.skeleton_hz`` on whole multiples of the period (``t = k / hz``), the first one at or after
+the start time.
 
     source = PersonSource(settings, participant_seed=7, t=9.5, placement_id=0)
     plan = source.start_placement((2, 3), seed=0, placement_id=1, at=10.0)  # planned now, announced at 10 s

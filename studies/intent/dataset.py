@@ -5,8 +5,8 @@ simulator runs, as the lockstep source `studies.person.PersonSource`) places a c
 lockstep harness (`studies.lockstep.Lockstep`, perception only) passes its skeleton at
 ``rates.skeleton_hz`` (30 Hz) through perception's truth-mode core (`PerceptionCore.on_skeleton`: the
 sensing model with keypoint noise, head-pose noise, dropouts, lost frames, swaps and latency, then
-the feature extractor), exactly the frames the intent service would receive. Nothing here re-implements the person or the
-features.
+the feature extractor), exactly the frames the intent service would receive. Nothing here
+re-implements the person or the features.
 
 One recorded trajectory runs from the placement request (the first feature frame carrying the new
 ``placement_id``, where the intent service resets its state) to ``tail_s`` after the release; the

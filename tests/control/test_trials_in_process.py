@@ -29,7 +29,8 @@ def test_a_short_preemptive_trial_in_process_stores_each_placements_metrics(tmp_
     trial = Store(tmp_path / "handover.db").trial(trial_id)  # what the file kept
     assert trial["status"] == "done" and trial["reason"] is None
     placements = trial["placements"]
-    assert [(p["idx"], p["slot_i"], p["slot_j"], p["status"]) for p in placements] == [(0, 4, 6, "done"), (1, 3, 8, "done")]
+    assert [(p["idx"], p["slot_i"], p["slot_j"], p["status"]) for p in placements] == \
+        [(0, 4, 6, "done"), (1, 3, 8, "done")]
     for p in placements:
         # a grasp happened, after the release, and the arm came back
         assert p["t0"] < p["t_release"] < p["t_detect"] < p["t_grasp"] < p["t_returned"], p
