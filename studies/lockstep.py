@@ -21,9 +21,10 @@ worker taking its inputs in arrival order, like the services' single loops: with
 ``"wall"`` a message becomes available once its input has arrived *and* the worker is free, plus the
 measured wall time of the call (a slow model queues frames up, as in the service); a number is a
 fixed delay in sim seconds instead (no queueing, order kept). Defaults: intent ``"wall"`` (the
-measured inference time delays each heatmap; pass e.g. ``0.0`` or ``0.002`` for reproducible runs),
-perception ``0.0`` (truth mode's sensing model already stamps features with their availability;
-its ``sensing.latency_s`` is part of the model).
+measured inference time delays each heatmap; wall time includes waiting for a CPU on a loaded
+machine, so pass e.g. ``0.0`` or ``0.002`` for reproducible runs), perception ``0.0`` (truth mode's
+sensing model already stamps features with their availability; its ``sensing.latency_s`` is part
+of the model).
 
 Any stage can be left out (``None``) or replaced by a callable (an oracle): ``features(msg) ->
 Features | None``, ``detection(msg) -> ObjectDetection | None``, ``intent(features) -> Heatmap |
@@ -37,6 +38,10 @@ follows ``perception.source`` and ``perception.detection.source``, as in the ser
     while harness.t < plan.t_done:
         rec = harness.step(0.01)   # rec.sim (events, robot_states, skeletons, objects, frames),
                                    # rec.features, rec.detections, rec.heatmaps, rec.outputs, rec.rejected
+
+Also: `run_until(t_end, dt)` (the records), `reset(...)` (the simulator's, dropping trajectories not
+yet picked up), `set_mode(mode)`, `publish(msg)` (a scripted message to the planner now: the
+planner alone, ``source=None``, is how bench/planner.py times whole actions) and `planner_core`.
 """
 from __future__ import annotations
 

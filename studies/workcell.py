@@ -5,17 +5,21 @@ Zenoh one (services/control/service.py `ZenohWorkcell`). A thread steps a `Locks
 default the simulator without cameras and all four cores) in chunks of one robot-state period and
 hands what the control service subscribes to to ``feed`` (normally `TrialRunner.feed`): trial
 events (``"event"``), object detections (``"detection"``), planner statuses (``"planner"``) and the
-object truth (``"objects"``). The runner's requests (reset, mode, placement, stop) are applied between
-two steps under a lock, as robot_sim applies its queryables; sim time is paced at the reset's
-``rate`` times the wall clock (as fast as the machine allows when it cannot keep up).
+object truth (``"objects"``). The runner's requests (reset, mode, placement, stop) are applied
+between two steps under a lock, as robot_sim applies its queryables; sim time is paced at the
+reset's ``rate`` times the wall clock (as fast as the machine allows when it cannot keep up). An
+exception in a step stops the thread and reports robot_sim ``"lost"``: the trial fails at once, as
+when the service dies.
 
+    store = Store(path)
     with InProcessWorkcell(settings) as workcell:
-        runner = TrialRunner(workcell, Store(path), settings.grid)
+        runner = TrialRunner(workcell, store, settings.grid)
         workcell.feed = runner.feed
-        runner.run(store.create_trial("preemptive", spec.to_dict()), spec)
+        runner.run(store.create_trial(spec.mode, spec.to_dict()), spec)
 """
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -25,6 +29,8 @@ from services.control.trials import TrialFailed
 from shared.contract.messages import RobotState
 from shared.runtime.config import Settings
 from studies.lockstep import Lockstep, StepRecord
+
+log = logging.getLogger("handover.studies.workcell")
 
 
 class InProcessWorkcell:
@@ -102,8 +108,14 @@ class InProcessWorkcell:
             if ahead > 0:
                 self._stop.wait(min(ahead, 0.02))
                 continue
-            with self.lock:
-                rec = self.harness.step()
+            try:
+                with self.lock:
+                    rec = self.harness.step()
+            except Exception:  # as if the simulator's process died: the runner fails the trial at once
+                log.exception("the lockstep harness failed; the in-process workcell stops")
+                if self.feed is not None:
+                    self.feed("lost", "robot_sim")
+                return
             if rec.sim.robot_states:
                 self._state = rec.sim.robot_states[-1]
             self._hand_over_record(rec)
