@@ -25,12 +25,11 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from services.planner.collision import World, human_obstacles
-from services.planner.kinematics import build_goal_cache, tcp_pose
+from services.planner.kinematics import GoalCache, build_goal_cache, tcp_pose
 from services.planner.ompl_fallback import resample_arclength, smooth_path, solve_rrtconnect
 from services.planner.stomp import Stomp, StompConfig, required_duration
 from shared.runtime.config import GridConfig
 from shared.contract.messages import HumanSkeleton
-from studies.traversal import traversal_queries
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -40,6 +39,24 @@ def scene() -> World:
                          shoulder=np.array([1.10, -0.20, 0.38]), head_pos=np.array([1.15, 0.0, 0.55]),
                          head_quat=np.array([0.0, 0.0, 0.0, 1.0]))
     return World(table_z=0.0).with_obstacles(*human_obstacles(skel, 0.03))
+
+
+def free_traversal_cells(goals: GoalCache, world: World) -> list[tuple[int, int]]:
+    """The cells whose traversal pose is collision-free in ``world``."""
+    q = goals.q["traverse"]
+    return [(i, j) for i in range(q.shape[0]) for j in range(q.shape[1]) if world.is_valid(q[i, j])]
+
+
+def traversal_queries(goals: GoalCache, world: World, n: int, seed: int):
+    """``n`` random (cell a, cell b, q_a, q_b) traversals between distinct free cells."""
+    q = goals.q["traverse"]
+    cells = free_traversal_cells(goals, world)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        a, b = rng.choice(len(cells), 2, replace=False)
+        out.append((cells[a], cells[b], q[cells[a]], q[cells[b]]))
+    return out
 
 
 def peak_jerk(times: np.ndarray, path: np.ndarray) -> float:
@@ -73,33 +90,37 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def action_timings(seed: int, n: int = 30) -> dict:
-    """Planning wall time of whole actions from the ready pose: predictive, definitive, return."""
-    from services.planner.motion import InProcessOmpl, MotionPlanner
-    from services.planner.manager import ActionManager
+    """Planning wall time of whole actions from the ready pose: predictive, definitive, return
+    (the planner core alone on the lockstep harness, fed scripted messages)."""
     from shared.workcell import arm
     from shared.runtime.config import Settings
     from shared.contract.messages import Heatmap, ObjectDetection, RobotState
+    from studies.lockstep import Lockstep, planner_core
 
     settings = Settings(planner={"ompl_process": False})
     cache = build_goal_cache(settings.grid, settings.planner.traverse_height, settings.planner.pregrasp_clearance,
                              traverse_offset=(settings.planner.traverse_offset_near, settings.planner.traverse_offset_far))
+
+    def planner_only() -> Lockstep:
+        return Lockstep(settings, features=None, detection=None, intent=None, planner=planner_core(settings, cache))
+
     rng = np.random.default_rng(seed)
     pred, defi, ret = [], [], []
     for k in range(n):
-        m = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()), cache)
-        m.on_robot_state(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7)))  # no predictive action while holding
+        h = planner_only()
+        h.publish(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7)))  # no predictive action while holding
         cell = [int(rng.integers(settings.grid.n)), int(rng.integers(settings.grid.m))]
         p = np.zeros(settings.grid.shape, np.float32)
         p[tuple(cell)] = 0.8
-        (o,) = m.on_heatmap(Heatmap(t=1.0, p=p, p_bar=p, p_hat=0.8, cell=cell))
+        (o,) = h.publish(Heatmap(t=1.0, p=p, p_bar=p, p_hat=0.8, cell=cell))
         pred.append(o.planning_wall_s)
-        m2 = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()), cache)
-        m2.on_robot_state(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7), holding=True))
+        h2 = planner_only()
+        h2.publish(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7), holding=True))
         x, y = settings.grid.cell_center(*cell)
-        (o,) = m2.on_detection(ObjectDetection(t=1.0, detected=True, event="detected",
-                                               pos=np.array([x, y, 0.0127]), cell=cell))
+        (o,) = h2.publish(ObjectDetection(t=1.0, detected=True, event="detected",
+                                          pos=np.array([x, y, 0.0127]), cell=cell))
         defi.append(o.planning_wall_s)
-        (o,) = m2.tick(o.trajectory.times[-1] + 0.01)
+        (o,) = h2.planner.tick(o.trajectory.times[-1] + 0.01)
         ret.append(o.planning_wall_s)
     ms = lambda v, q: float(np.percentile(np.array(v) * 1e3, q))  # noqa: E731
     return {"n": n, "predictive_ms_p50": ms(pred, 50), "predictive_ms_p99": ms(pred, 99),
