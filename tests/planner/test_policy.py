@@ -10,6 +10,7 @@ from services.planner.kinematics import tcp_pose
 from services.planner.motion import InProcessOmpl, MotionPlanner, sample
 from services.planner.manager import ActionManager
 from services.planner.runtime import PolicyThreads
+from services.robot_sim import executor
 from shared.workcell import arm
 from shared.runtime.config import Settings
 from shared.contract.messages import Heatmap, ObjectDetection, RobotState
@@ -177,7 +178,6 @@ def test_every_output_is_stamped_with_its_inputs_time(goals):
 
 
 def test_trajectories_pass_the_simulators_executor_checks(goals):
-    executor = pytest.importorskip("services.robot_sim.executor")
     m, s = make_manager(goals)
     (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (0, 9), 0.6)))
     executor.validate(pred, 1.0, arm.READY_Q)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from services.planner.motion import sample
+from services.robot_sim import executor
 from shared.workcell import arm
 from shared.contract.messages import RobotState, TrialEvent
 from tests.planner.conftest import reaching_person
@@ -24,11 +25,6 @@ def on_plan(traj, t, at=None, **kw) -> RobotState:
 
 def rejected(t, traj, reason="starts 1.200 rad from the current state (limit 0.5 rad): plan from the robot state"):
     return TrialEvent(t=t, event="trajectory_rejected", source="robot_sim", data={"id": traj.id, "reason": reason})
-
-
-def validate(traj, t, q_now):
-    executor = pytest.importorskip("services.robot_sim.executor")
-    executor.validate(traj, t, q_now)
 
 
 def test_a_rejected_trajectory_is_planned_again_from_the_measured_state(goals):
@@ -58,7 +54,7 @@ def test_a_rejected_trajectory_is_planned_again_from_the_measured_state(goals):
     q_refused, _ = sample(second.times, second.q, t0)
     assert np.abs(third.q[0] - q_refused).max() > 0.05  # not where the refused plan would have the arm
     q_sim, _ = sample(first.times, first.q, t0 - lag)
-    validate(third, t0, q_sim)  # the simulator accepts it
+    executor.validate(third, t0, q_sim)  # the simulator accepts it
 
 
 def test_a_rejection_of_someone_elses_or_an_older_trajectory_changes_nothing(goals):
@@ -96,7 +92,7 @@ def test_a_measured_state_far_from_the_plan_drops_the_action_also_after_its_end(
     assert "rad from" in out.status.note and m.active is None
     (new,) = trajectories(m.on_heatmap(heatmap(t + 0.5, (4, 9), 0.7)))
     np.testing.assert_allclose(new.q[0], arm.READY_Q)
-    validate(new, t + 0.5, arm.READY_Q)
+    executor.validate(new, t + 0.5, arm.READY_Q)
 
 
 def test_small_tracking_errors_do_not_drop_the_action(goals):
@@ -130,7 +126,7 @@ def test_an_unexpected_stop_drops_the_definitive_action_which_is_planned_again_f
     (again,) = trajectories(outs)  # the definitive action again, from where the arm stopped
     assert again.kind == "definitive" and again.goal_cell == [2, 6] and again.stage.startswith("traversal")
     np.testing.assert_allclose(again.q[0], q_stop)
-    validate(again, t, q_stop)
+    executor.validate(again, t, q_stop)
 
 
 def test_a_dropped_return_is_planned_again_and_still_takes_the_cube_to_the_bin(goals):
@@ -204,7 +200,7 @@ def test_a_sim_reset_mid_action_drops_all_action_state_and_the_next_plan_starts_
     (new,) = trajectories(m.on_heatmap(heatmap(t + 0.6, (0, 8), 0.7)))
     assert new.kind == "predictive" and new.stage == "traversal"
     np.testing.assert_allclose(new.q[0], arm.READY_Q)
-    validate(new, t + 0.6, arm.READY_Q)
+    executor.validate(new, t + 0.6, arm.READY_Q)
     # a cube detected after the reset gets the definitive action
     (defi2,) = trajectories(m.on_detection(detection(s, t + 1.0, (4, 1))))
     assert defi2.kind == "definitive" and defi2.goal_cell == [4, 1]

@@ -16,8 +16,6 @@ from shared.runtime.bus import Bus
 from shared.contract.messages import Heatmap, PlannerStatus, ResetRequest, RobotState, Trajectory, TrialEvent
 from tests.conftest import ROOT, service_env, stop_process, wait_reply
 
-pytest.importorskip("services.robot_sim.sim")
-
 
 def _heatmap(t, cell, p_hat=0.8):
     p = np.zeros((5, 10), np.float32)
