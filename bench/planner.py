@@ -30,6 +30,7 @@ from services.planner.ompl_fallback import resample_arclength, smooth_path, solv
 from services.planner.stomp import Stomp, StompConfig, required_duration
 from shared.runtime.config import GridConfig
 from shared.contract.messages import HumanSkeleton
+from studies.traversal import traversal_queries
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -39,24 +40,6 @@ def scene() -> World:
                          shoulder=np.array([1.10, -0.20, 0.38]), head_pos=np.array([1.15, 0.0, 0.55]),
                          head_quat=np.array([0.0, 0.0, 0.0, 1.0]))
     return World(table_z=0.0).with_obstacles(*human_obstacles(skel, 0.03))
-
-
-def free_traversal_cells(goals: GoalCache, world: World) -> list[tuple[int, int]]:
-    """The cells whose traversal pose is collision-free in ``world``."""
-    q = goals.q["traverse"]
-    return [(i, j) for i in range(q.shape[0]) for j in range(q.shape[1]) if world.is_valid(q[i, j])]
-
-
-def traversal_queries(goals: GoalCache, world: World, n: int, seed: int):
-    """``n`` random (cell a, cell b, q_a, q_b) traversals between distinct free cells."""
-    q = goals.q["traverse"]
-    cells = free_traversal_cells(goals, world)
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(n):
-        a, b = rng.choice(len(cells), 2, replace=False)
-        out.append((cells[a], cells[b], q[cells[a]], q[cells[b]]))
-    return out
 
 
 def peak_jerk(times: np.ndarray, path: np.ndarray) -> float:
