@@ -25,7 +25,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from services.planner.collision import World, human_obstacles
-from services.planner.kinematics import GoalCache, build_goal_cache, tcp_pose
+from services.planner.kinematics import build_goal_cache, tcp_pose
 from services.planner.ompl_fallback import resample_arclength, smooth_path, solve_rrtconnect
 from services.planner.stomp import Stomp, StompConfig, required_duration
 from shared.runtime.config import GridConfig

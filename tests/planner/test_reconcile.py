@@ -4,7 +4,6 @@ all lead to a plan from the measured state. Scripted inputs, no simulator."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from services.planner.motion import sample
 from services.robot_sim import executor
