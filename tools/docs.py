@@ -7,13 +7,16 @@ The key table (`STREAMS`) says which key carries which message, who writes it an
 """
 from __future__ import annotations
 
-import dataclasses
 import sys
+import types
 import typing
 from pathlib import Path
 
+import msgspec
+
 from shared.contract import messages
 from shared.contract.codec import NDARRAY_EXT
+from shared.contract.schema import array_spec
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "messages.md"
 
@@ -41,11 +44,35 @@ STREAMS: list[tuple[str, type[messages.Message], str, str, str]] = [
 ]
 
 
+def _constrained(name: str, meta: msgspec.Meta) -> str:
+    """``float >= 0``, ``float in [0, 1]``, ``array of 2 int``; bounds that only exclude inf and NaN are left out."""
+    lo = next((b for b in (meta.ge, meta.gt) if b is not None and b != -sys.float_info.max), None)
+    hi = next((b for b in (meta.le, meta.lt) if b is not None and b != sys.float_info.max), None)
+    if meta.min_length is not None and meta.min_length == meta.max_length:
+        name = name.replace("array of ", f"array of {meta.min_length} ", 1)
+    if lo is not None and hi is not None:
+        return f"{name} in [{lo:g}, {hi:g}]"
+    if lo is not None or hi is not None:
+        return f"{name} {'>=' if lo is not None else '<='} {lo if lo is not None else hi:g}"
+    return name
+
+
 def _type_name(hint: typing.Any) -> str:
+    """A field's type (as msgspec.structs.fields gives it) in the words of docs/messages.md."""
     origin = typing.get_origin(hint)
+    if origin is typing.Annotated:
+        spec = array_spec(hint)
+        if spec is not None:
+            typ = f"array `{spec.dtype.str}` [{', '.join(str(s) for s in spec.shape)}]"
+            return typ if spec.finite else typ + " (may hold NaN)"
+        base, *metas = typing.get_args(hint)
+        name = _type_name(base)
+        for meta in metas:
+            name = _constrained(name, meta)
+        return name
     if origin is typing.Literal:
         return " \\| ".join(f'"{a}"' for a in typing.get_args(hint))
-    if origin in (typing.Union, __import__("types").UnionType):
+    if origin in (typing.Union, types.UnionType):
         return " or ".join(_type_name(a) for a in typing.get_args(hint))
     if hint is type(None):
         return "nil"
@@ -55,10 +82,10 @@ def _type_name(hint: typing.Any) -> str:
     return names.get(hint, getattr(hint, "__name__", str(hint)))
 
 
-def _default(f: dataclasses.Field) -> str:
-    if f.default is not dataclasses.MISSING:
+def _default(f: msgspec.structs.FieldInfo) -> str:
+    if f.default is not msgspec.NODEFAULT:
         return "`nil`" if f.default is None else f"`{f.default!r}`"
-    if f.default_factory is not dataclasses.MISSING:
+    if f.default_factory is not msgspec.NODEFAULT:
         return f"`{f.default_factory()!r}`"
     return "required"
 
@@ -105,20 +132,12 @@ def render() -> str:
     out += ["", "Requests are Zenoh queries whose payload is the request message; the queryable answers",
             "with one [Reply](#reply).", "", "## Schemas", ""]
     for cls in messages.ALL_MESSAGES:
-        hints = typing.get_type_hints(cls)
         doc = " ".join(line.strip() for line in (cls.__doc__ or "").strip().splitlines() if line.strip())
         out += [f"### {cls.__name__}", "", f"Version {cls.VERSION}. {doc}", "",
                 "| field | type | default |", "|---|---|---|"]
         out.append("| `v` | int | " + f"`{cls.VERSION}` |")
-        for f in dataclasses.fields(cls):
-            if "dtype" in f.metadata:
-                shape = ", ".join(str(s) for s in f.metadata["shape"])
-                typ = f"array `{f.metadata['dtype'].str}` [{shape}]"
-                if not f.metadata["finite"]:
-                    typ += " (may hold NaN)"
-            else:
-                typ = _type_name(hints[f.name])
-            out.append(f"| `{f.name}` | {typ} | {_default(f) if f.name != 't' else 'required'} |")
+        for f in msgspec.structs.fields(cls):
+            out.append(f"| `{f.name}` | {_type_name(f.type)} | {_default(f)} |")
         out.append("")
     return "\n".join(out)
 

@@ -1,4 +1,4 @@
-"""msgpack codec with an exact NumPy array extension.
+"""msgpack codec with an exact NumPy array extension (msgspec underneath).
 
 Wire format of an array: msgpack ExtType code ``NDARRAY_EXT = 1`` whose data is itself a msgpack
 array ``[descr, shape, raw]``:
@@ -10,13 +10,16 @@ array ``[descr, shape, raw]``:
 
 Any msgpack library decodes this: read the ext data as msgpack, then reinterpret ``raw`` with the
 dtype and shape. NumPy scalars are sent as plain msgpack numbers/bools.
+
+`enc_hook` and `ext_hook` are the msgspec hooks for this extension; the typed message decoders of
+shared/contract/schema.py use them too.
 """
 from __future__ import annotations
 
 import math
 from typing import Any
 
-import msgpack
+import msgspec
 import numpy as np
 from numpy.lib import format as npformat
 
@@ -49,15 +52,24 @@ def _descr_from_wire(descr: Any) -> Any:
     return descr
 
 
-def _default(obj: Any) -> Any:
+# the ext body: msgspec encodes a memoryview as msgpack bin without copying it first, and decodes
+# bin into a memoryview of the payload, so an array is copied once each way
+_body_encoder = msgspec.msgpack.Encoder()
+_body_decoder = msgspec.msgpack.Decoder(tuple[str | list, list[int], memoryview])
+
+
+def enc_hook(obj: Any) -> Any:
+    """msgspec's hook for what msgpack has no type for: NumPy arrays and scalars."""
     if isinstance(obj, np.ndarray):
-        if obj.dtype.hasobject:
+        dtype = obj.dtype
+        if dtype.hasobject:
             raise CodecError("object arrays cannot be encoded")
         arr = obj if obj.flags.c_contiguous else obj.copy(order="C")
-        descr = arr.dtype.str if arr.dtype.fields is None and arr.dtype.subdtype is None \
-            else _descr_to_wire(npformat.dtype_to_descr(arr.dtype))
-        data = _packer(None).pack([descr, list(arr.shape), arr.tobytes()])
-        return msgpack.ExtType(NDARRAY_EXT, data)
+        descr = dtype.str if dtype.fields is None and dtype.subdtype is None \
+            else _descr_to_wire(npformat.dtype_to_descr(dtype))
+        # a large array goes in as a view (copied once, into the ext body); a small one as bytes
+        raw = memoryview(arr.reshape(-1).view(np.uint8)) if arr.nbytes > 1024 else arr.tobytes()
+        return msgspec.msgpack.Ext(NDARRAY_EXT, _body_encoder.encode((descr, arr.shape, raw)))
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot encode {type(obj).__name__}")
@@ -77,13 +89,13 @@ def _dtype(descr: Any) -> np.dtype:
     return npformat.descr_to_dtype(_descr_from_wire(descr))
 
 
-def _ext_hook(code: int, data: bytes) -> Any:
+def ext_hook(code: int, data: memoryview) -> Any:
+    """msgspec's hook for msgpack extensions: the array extension becomes a (writable) NumPy array."""
     if code != NDARRAY_EXT:
         raise CodecError(f"unknown msgpack extension code {code}")
     try:
-        descr, shape, raw = msgpack.unpackb(data, raw=False, use_list=True)
+        descr, shape, raw = _body_decoder.decode(data)
         dtype = _dtype(descr)
-        shape = tuple(int(s) for s in shape)
         count = math.prod(shape)
         if dtype.itemsize * count != len(raw):
             raise CodecError(f"array payload has {len(raw)} bytes, expected {dtype.itemsize * count}")
@@ -94,15 +106,13 @@ def _ext_hook(code: int, data: bytes) -> Any:
         raise CodecError(f"malformed array extension: {exc}") from exc
 
 
-def _packer(default: Any) -> msgpack.Packer:
-    # msgpack's default 256 KiB buffer costs more to allocate than packing a small message does;
-    # the buffer grows as needed for large ones
-    return msgpack.Packer(default=default, use_bin_type=True, buf_size=16 * 1024)
+_encoder = msgspec.msgpack.Encoder(enc_hook=enc_hook)
+_decoder = msgspec.msgpack.Decoder(ext_hook=ext_hook)
 
 
 def packb(obj: Any) -> bytes:
     try:
-        return _packer(_default).pack(obj)
+        return _encoder.encode(obj)
     except CodecError:
         raise
     except Exception as exc:
@@ -111,7 +121,7 @@ def packb(obj: Any) -> bytes:
 
 def unpackb(data: bytes | bytearray | memoryview) -> Any:
     try:
-        return msgpack.unpackb(bytes(data), ext_hook=_ext_hook, raw=False, strict_map_key=False)
+        return _decoder.decode(data)
     except CodecError:
         raise
     except Exception as exc:

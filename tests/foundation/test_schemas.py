@@ -1,8 +1,8 @@
 """Every message round-trips through encode/decode; wrong versions and invalid content are errors."""
-import dataclasses
 import typing
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -11,6 +11,7 @@ from hypothesis.extra import numpy as hnp
 from shared.contract import messages as msgs
 from shared.contract.codec import packb
 from shared.contract.messages import ALL_MESSAGES, SchemaError
+from shared.contract.schema import array_spec
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)
 unit = st.floats(0.0, 1.0)
@@ -26,6 +27,8 @@ SPECIAL = {
 
 
 def _scalar(hint):
+    if typing.get_origin(hint) is typing.Annotated:  # a constrained type: its constraints are in SPECIAL
+        hint = typing.get_args(hint)[0]
     origin = typing.get_origin(hint)
     if origin is typing.Literal:
         return st.sampled_from(typing.get_args(hint))
@@ -49,14 +52,14 @@ def _scalar(hint):
 
 @st.composite
 def messages(draw, cls):
-    hints = typing.get_type_hints(cls)
     dims = {name: draw(st.integers(1, 4)) for name in ("T", "N", "K", "H", "W", "n", "m")}
     dims["n"], dims["m"] = max(dims["n"], 5), max(dims["m"], 5)
     kwargs = {}
-    for f in dataclasses.fields(cls):
-        if "dtype" in f.metadata:
-            shape = tuple(dims[s] if isinstance(s, str) else s for s in f.metadata["shape"])
-            dtype = f.metadata["dtype"]
+    for f in msgspec.structs.fields(cls):
+        spec = array_spec(f.type)
+        if spec:
+            shape = tuple(dims[s] if isinstance(s, str) else s for s in spec.shape)
+            dtype = spec.dtype
             if dtype.kind == "f":
                 elements = st.floats(0, 1, width=dtype.itemsize * 8) if f.name in ("p", "p_bar", "gripper") \
                     else st.floats(-1e3, 1e3, width=dtype.itemsize * 8)
@@ -64,7 +67,7 @@ def messages(draw, cls):
                 elements = None
             kwargs[f.name] = draw(hnp.arrays(dtype, shape, elements=elements))
         else:
-            kwargs[f.name] = draw(SPECIAL.get(f.name, _scalar(hints[f.name])))
+            kwargs[f.name] = draw(SPECIAL.get(f.name, _scalar(f.type)))
     if cls is msgs.HumanSkeleton:
         q = draw(hnp.arrays(np.float64, 4, elements=st.floats(0.1, 1.0)))
         kwargs["head_quat"] = q / np.linalg.norm(q)
@@ -91,7 +94,7 @@ def test_every_schema_round_trips(cls):
     @given(messages(cls))
     def check(msg):
         out = cls.decode(msg.encode())
-        for f in dataclasses.fields(cls):
+        for f in msgspec.structs.fields(cls):
             assert _equal(getattr(out, f.name), getattr(msg, f.name)), f.name
 
     check()

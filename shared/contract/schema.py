@@ -1,0 +1,256 @@
+"""The message engine: the `Message` base (a msgspec Struct), array fields and the checks msgspec cannot express.
+
+A message is a msgpack map holding ``v`` (its schema version, the Struct's tag), ``t`` (simulation
+time, seconds, of the input it answers) and its fields; NumPy arrays travel as the codec's array
+extension (shared/contract/codec.py), or as plain msgpack lists from other tools.
+
+msgspec checks in C what a type can say: the version, required fields, scalar types, Literals and
+ranges (`Finite`, `Time`, `Unit`, `Cell`). Python checks the rest, per class with closures built
+once: array dtype (lists and other numeric dtypes are converted), shape with dimension names shared
+between fields, finiteness, then the class's own `check`. Any failure raises `SchemaError`.
+
+Encoding validates too: arrays are checked, the message is encoded, and the bytes are checked by a
+second msgspec decoder whose array fields are `msgspec.Raw` (no Python code, no copy).
+"""
+from __future__ import annotations
+
+import math
+import re
+import sys
+from dataclasses import dataclass
+from typing import Annotated, Any, Callable, ClassVar, TypeVar
+
+import msgspec
+import numpy as np
+from msgspec import Meta
+
+from shared.contract import codec
+from shared.contract.codec import CodecError
+
+M = TypeVar("M", bound="Message")
+
+_MAX = sys.float_info.max
+#: a finite float (msgspec has no finiteness constraint: the largest float bounds exclude inf and NaN)
+Finite = Annotated[float, Meta(ge=-_MAX, le=_MAX)]
+#: a finite float >= 0: simulation time
+Time = Annotated[float, Meta(ge=0.0, le=_MAX)]
+#: a float within [0, 1]
+Unit = Annotated[float, Meta(ge=0.0, le=1.0)]
+#: a table cell ``[i, j]``, i, j >= 0
+Cell = Annotated[list[Annotated[int, Meta(ge=0)]], Meta(min_length=2, max_length=2)]
+
+
+class SchemaError(CodecError):
+    """A payload that decodes but is not a valid message of the expected schema."""
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """A NumPy array field: dtype, shape (an int: fixed, None: any, a name: shared by fields), finite."""
+
+    dtype: np.dtype
+    shape: tuple[int | str | None, ...]
+    finite: bool = True
+
+
+def array(dtype: str, shape: tuple[int | str | None, ...], finite: bool = True) -> Any:
+    """The annotation of a NumPy array field, e.g. ``q: array("<f8", ("T", 7))``."""
+    return Annotated[np.ndarray, Meta(extra={"array": ArraySpec(np.dtype(dtype), tuple(shape), finite)})]
+
+
+def array_spec(annotation: Any) -> ArraySpec | None:
+    """The `ArraySpec` of a field annotation made by `array`, else None."""
+    for meta in getattr(annotation, "__metadata__", ()):
+        if isinstance(meta, Meta) and meta.extra and "array" in meta.extra:
+            return meta.extra["array"]
+    return None
+
+
+class _MessageMeta(type(msgspec.Struct)):
+    """Every message is keyword-only, and its ``VERSION`` is its tag: ``class X(Message, version=2)``."""
+
+    def __new__(mcls, name: str, bases: tuple, ns: dict, version: int | None = None, **kwargs: Any):
+        kwargs.setdefault("kw_only", True)
+        if version is not None:
+            kwargs["tag"] = version
+        cls = super().__new__(mcls, name, bases, ns, **kwargs)
+        cls.VERSION = cls.__struct_config__.tag
+        return cls
+
+
+class Message(msgspec.Struct, metaclass=_MessageMeta, tag_field="v", tag=1):
+    """Base of every message: ``t`` plus the subclass's fields."""
+
+    VERSION: ClassVar[int]
+    t: Time
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"v": self.VERSION, **msgspec.structs.asdict(self)}
+
+    def encode(self) -> bytes:
+        """The msgpack payload, after the same checks a receiver makes (`SchemaError`)."""
+        plan = _PLANS.get(type(self)) or _plan(type(self))
+        plan.check_arrays(self)
+        try:
+            data = _ENCODER.encode(self)
+        except Exception as exc:
+            raise SchemaError(f"{type(self).__name__}: cannot encode: {exc}") from exc
+        try:
+            plan.scalars.decode(data)
+        except msgspec.ValidationError as exc:
+            raise _explain(type(self), exc, data) from None
+        self.check()
+        return data
+
+    @classmethod
+    def decode(cls: type[M], data: bytes | bytearray | memoryview) -> M:
+        plan = _PLANS.get(cls) or _plan(cls)
+        try:
+            msg = plan.decoder.decode(data)
+        except msgspec.ValidationError as exc:
+            raise _explain(cls, exc, data) from None
+        except msgspec.DecodeError as exc:
+            raise CodecError(f"malformed msgpack: {exc}") from None
+        plan.check_arrays(msg)
+        msg.check()
+        return msg
+
+    @classmethod
+    def from_dict(cls: type[M], obj: Any) -> M:
+        """A message from a map like `to_dict` gives (arrays as NumPy arrays or lists), validated."""
+        try:
+            data = codec.packb(obj)
+        except CodecError as exc:
+            raise SchemaError(f"{cls.__name__}: {exc}") from exc
+        return cls.decode(data)
+
+    def validate(self) -> None:
+        """Check types, ranges, shapes, finiteness, then the subclass's own rules (`check`)."""
+        self.encode()
+
+    def check(self) -> None:
+        """Subclass hook for rules across fields and on array values."""
+
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=codec.enc_hook)
+
+
+def _as_array(cls: type, obj: Any) -> np.ndarray:
+    return np.asarray(obj)  # a list from another tool: the field's array check sets its dtype
+
+
+class _Plan:
+    """Per message class, built once: its decoder, its scalar-only decoder and its array checks."""
+
+    def __init__(self, cls: type[Message]) -> None:
+        fields = msgspec.structs.fields(cls)
+        self.decoder = msgspec.msgpack.Decoder(cls, ext_hook=codec.ext_hook, dec_hook=_as_array)
+        specs = [(f.name, array_spec(f.type)) for f in fields]
+        shadow = msgspec.defstruct(f"{cls.__name__}Scalars", [
+            (f.name, msgspec.Raw if spec else f.type) for f, (_, spec) in zip(fields, specs)],
+            kw_only=True, tag_field="v", tag=cls.VERSION)
+        self.scalars = msgspec.msgpack.Decoder(shadow)
+        self.arrays = [(name, _array_check(f"{cls.__name__}.{name}", spec)) for name, spec in specs if spec]
+
+    def check_arrays(self, msg: Message) -> None:
+        dims: dict[str, int] = {}
+        for name, check in self.arrays:
+            value = getattr(msg, name)
+            checked = check(value, dims)
+            if checked is not value:
+                setattr(msg, name, checked)
+
+
+_PLANS: dict[type, _Plan] = {}
+
+
+def _plan(cls: type[Message]) -> _Plan:
+    plan = _PLANS[cls] = _Plan(cls)
+    return plan
+
+
+def _array_check(name: str, spec: ArraySpec) -> Callable[[Any, dict[str, int]], np.ndarray]:
+    dtype, shape = spec.dtype, spec.shape
+    check_finite = spec.finite and dtype.kind == "f"
+    ndim = len(shape)
+    fixed = [(i, s) for i, s in enumerate(shape) if s.__class__ is int]
+    named = [(i, s) for i, s in enumerate(shape) if s.__class__ is str]
+
+    def check(value: Any, dims: dict[str, int]) -> np.ndarray:
+        if value.__class__ is not np.ndarray:
+            try:
+                value = np.asarray(value)
+            except Exception as exc:
+                raise SchemaError(f"{name}: not an array ({exc})") from exc
+        if value.dtype is not dtype and value.dtype != dtype:
+            if value.dtype.kind not in "biuf" or (dtype.kind == "b" and value.dtype.kind != "b"):
+                raise SchemaError(f"{name}: dtype {value.dtype} cannot become {dtype}")
+            value = value.astype(dtype)
+        got = value.shape
+        if len(got) != ndim:
+            raise SchemaError(f"{name}: shape {got}, expected {ndim} dimensions")
+        for i, want in fixed:
+            if got[i] != want:
+                raise SchemaError(f"{name}: shape {got}, expected {shape}")
+        for i, dim in named:
+            if dims.setdefault(dim, got[i]) != got[i]:
+                raise SchemaError(f"{name}: dimension {dim}={got[i]} disagrees with {dims[dim]}")
+        if check_finite and not all_finite(value):
+            raise SchemaError(f"{name}: contains non-finite values")
+        return value
+
+    return check
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()`` for a float array, cheaper on the common path: a finite sum of squares
+    proves every entry finite (inf and nan propagate, squares cannot cancel), so only a non-finite
+    one (a bad entry, or values so large that the sum overflows) needs the entry-by-entry look."""
+    flat = a.reshape(-1)
+    return math.isfinite(flat @ flat) or bool(np.isfinite(a).all())
+
+
+# ---- errors: msgspec's message, with the message name, the field and the value ---------------------
+_AT = re.compile(r"(?P<what>.*?)(?: - at `\$(?P<path>.*)`)?", re.S)
+_PATH = re.compile(r"\.(\w+)|\[(\d+)\]")
+
+
+def _explain(cls: type[Message], exc: msgspec.ValidationError, data: Any) -> SchemaError:
+    """A `SchemaError` saying what msgspec found wrong, in this project's words."""
+    what, path = _AT.fullmatch(str(exc)).group("what", "path")
+    missing = re.fullmatch(r"Object missing required field `(\w+)`", what)
+    if missing and missing.group(1) == "v" or path == ".v":
+        got = None if missing else _value(data, [("v", "")])
+        return SchemaError(f"{cls.__name__}: version {got!r}, expected {cls.VERSION}")
+    if missing:
+        return SchemaError(f"{cls.__name__}: missing field {missing.group(1)!r}")
+    if not path:
+        return SchemaError(f"{cls.__name__}: {what}")
+    name, value = f"{cls.__name__}{path}", _value(data, _PATH.findall(path))
+    if isinstance(value, float) and not math.isfinite(value):
+        return SchemaError(f"{name} is not finite: {value!r}")
+    if what.startswith("Invalid enum value"):
+        return SchemaError(f"{name}: {value!r} is not one of {_choices(cls, path)}")
+    if re.search(r">= 0(\.0)?$", what) and isinstance(value, (int, float)) and value < 0:
+        return SchemaError(f"{name} is negative: {value!r}")
+    return SchemaError(f"{name}: {what[:1].lower()}{what[1:]} (got {value!r})")
+
+
+def _value(data: Any, path: list[tuple[str, str]]) -> Any:
+    """The value at a msgspec error path in the payload (``...`` where it cannot be found)."""
+    try:
+        value = codec.unpackb(data)
+        for key, index in path:
+            value = value[key] if key else value[int(index)]
+        return value
+    except Exception:
+        return ...
+
+
+def _choices(cls: type[Message], path: str) -> tuple:
+    field = _PATH.findall(path)[0][0]
+    info = next(f.type for f in msgspec.inspect.type_info(cls).fields if f.name == field)
+    for option in getattr(info, "types", (info,)):
+        if isinstance(option, msgspec.inspect.LiteralType):
+            return option.values
+    return ()
