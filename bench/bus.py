@@ -38,7 +38,7 @@ def features(k: int) -> Features:
 def typed_unvalidated(payload: bytes) -> Features:
     fields = codec.unpackb(payload)
     fields.pop("v")
-    return Features(**fields)  # a dataclass: constructing it checks nothing
+    return Features(**fields)  # a msgspec Struct: constructing it checks nothing
 
 
 def encode_unvalidated(msg: Features) -> bytes:

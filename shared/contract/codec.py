@@ -62,14 +62,18 @@ def enc_hook(obj: Any) -> Any:
     """msgspec's hook for what msgpack has no type for: NumPy arrays and scalars."""
     if isinstance(obj, np.ndarray):
         dtype = obj.dtype
-        if dtype.hasobject:
+        if dtype.kind in "biufc":  # the common case, in as few NumPy calls as possible
+            descr = dtype.str
+        elif dtype.hasobject:
             raise CodecError("object arrays cannot be encoded")
-        arr = obj if obj.flags.c_contiguous else obj.copy(order="C")
-        descr = dtype.str if dtype.fields is None and dtype.subdtype is None \
-            else _descr_to_wire(npformat.dtype_to_descr(dtype))
-        # a large array goes in as a view (copied once, into the ext body); a small one as bytes
-        raw = memoryview(arr.reshape(-1).view(np.uint8)) if arr.nbytes > 1024 else arr.tobytes()
-        return msgspec.msgpack.Ext(NDARRAY_EXT, _body_encoder.encode((descr, arr.shape, raw)))
+        else:
+            descr = dtype.str if dtype.fields is None and dtype.subdtype is None \
+                else _descr_to_wire(npformat.dtype_to_descr(dtype))
+        # a small array goes in as bytes (tobytes is C order whatever the layout); a large contiguous
+        # one as a view, copied once, into the ext body
+        raw = memoryview(obj.reshape(-1).view(np.uint8)) if obj.nbytes > 1024 and obj.flags.c_contiguous \
+            else obj.tobytes()
+        return msgspec.msgpack.Ext(NDARRAY_EXT, _body_encoder.encode((descr, obj.shape, raw)))
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot encode {type(obj).__name__}")
@@ -96,10 +100,12 @@ def ext_hook(code: int, data: memoryview) -> Any:
     try:
         descr, shape, raw = _body_decoder.decode(data)
         dtype = _dtype(descr)
-        count = math.prod(shape)
+        count = shape[0] if len(shape) == 1 else math.prod(shape)
         if dtype.itemsize * count != len(raw):
             raise CodecError(f"array payload has {len(raw)} bytes, expected {dtype.itemsize * count}")
-        return np.frombuffer(raw, dtype=dtype, count=count).reshape(shape).copy()
+        # a bytearray copy makes the array writable and its own, in one NumPy call for a vector
+        arr = np.frombuffer(bytearray(raw), dtype=dtype, count=count)
+        return arr if len(shape) == 1 else arr.reshape(shape)
     except CodecError:
         raise
     except Exception as exc:  # any malformed ext payload is one typed error

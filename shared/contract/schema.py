@@ -89,31 +89,12 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, tag_field="v", tag=1):
 
     def encode(self) -> bytes:
         """The msgpack payload, after the same checks a receiver makes (`SchemaError`)."""
-        plan = _PLANS.get(type(self)) or _plan(type(self))
-        plan.check_arrays(self)
-        try:
-            data = _ENCODER.encode(self)
-        except Exception as exc:
-            raise SchemaError(f"{type(self).__name__}: cannot encode: {exc}") from exc
-        try:
-            plan.scalars.decode(data)
-        except msgspec.ValidationError as exc:
-            raise _explain(type(self), exc, data) from None
-        self.check()
-        return data
+        return (_PLANS.get(self.__class__) or _plan(self.__class__)).encode(self)
 
     @classmethod
     def decode(cls: type[M], data: bytes | bytearray | memoryview) -> M:
-        plan = _PLANS.get(cls) or _plan(cls)
-        try:
-            msg = plan.decoder.decode(data)
-        except msgspec.ValidationError as exc:
-            raise _explain(cls, exc, data) from None
-        except msgspec.DecodeError as exc:
-            raise CodecError(f"malformed msgpack: {exc}") from None
-        plan.check_arrays(msg)
-        msg.check()
-        return msg
+        """The message in a msgpack payload, validated (`SchemaError`; `CodecError` for bad msgpack)."""
+        return (_PLANS.get(cls) or _plan(cls)).decode(data)
 
     @classmethod
     def from_dict(cls: type[M], obj: Any) -> M:
@@ -136,15 +117,22 @@ _ENCODER = msgspec.msgpack.Encoder(enc_hook=codec.enc_hook)
 
 
 def _as_array(cls: type, obj: Any) -> np.ndarray:
-    return np.asarray(obj)  # a list from another tool: the field's array check sets its dtype
+    # an array from the codec's ext_hook, or a list from another tool: the field's check sets its dtype
+    return obj if obj.__class__ is np.ndarray else np.asarray(obj)
+
+
+class _Unversioned(msgspec.Struct, tag_field="v", tag=-1):
+    """Never a message. msgspec skips a missing tag when it decodes one tagged Struct, but requires it
+    in a tagged union: each message decodes as ``Message | _Unversioned``, so ``v`` is required."""
 
 
 class _Plan:
     """Per message class, built once: its decoder, its scalar-only decoder and its array checks."""
 
     def __init__(self, cls: type[Message]) -> None:
+        self.cls = cls
         fields = msgspec.structs.fields(cls)
-        self.decoder = msgspec.msgpack.Decoder(cls, ext_hook=codec.ext_hook, dec_hook=_as_array)
+        self.decoder = msgspec.msgpack.Decoder(cls | _Unversioned, ext_hook=codec.ext_hook, dec_hook=_as_array)
         specs = [(f.name, array_spec(f.type)) for f in fields]
         shadow = msgspec.defstruct(f"{cls.__name__}Scalars", [
             (f.name, msgspec.Raw if spec else f.type) for f, (_, spec) in zip(fields, specs)],
@@ -160,6 +148,32 @@ class _Plan:
             if checked is not value:
                 setattr(msg, name, checked)
 
+    def encode(self, msg: Message) -> bytes:
+        self.check_arrays(msg)
+        try:
+            data = _ENCODER.encode(msg)
+        except Exception as exc:
+            raise SchemaError(f"{self.cls.__name__}: cannot encode: {exc}") from exc
+        try:
+            self.scalars.decode(data)
+        except msgspec.ValidationError as exc:
+            raise _explain(self.cls, exc, data) from None
+        msg.check()
+        return data
+
+    def decode(self, data: bytes | bytearray | memoryview) -> Message:
+        try:
+            msg = self.decoder.decode(data)
+        except msgspec.ValidationError as exc:
+            raise _explain(self.cls, exc, data) from None
+        except msgspec.DecodeError as exc:
+            raise CodecError(f"malformed msgpack: {exc}") from None
+        if msg.__class__ is not self.cls:
+            raise SchemaError(f"{self.cls.__name__}: version {msg.__struct_config__.tag}, expected {self.cls.VERSION}")
+        self.check_arrays(msg)
+        msg.check()
+        return msg
+
 
 _PLANS: dict[type, _Plan] = {}
 
@@ -167,6 +181,11 @@ _PLANS: dict[type, _Plan] = {}
 def _plan(cls: type[Message]) -> _Plan:
     plan = _PLANS[cls] = _Plan(cls)
     return plan
+
+
+def decoder(cls: type[M]) -> Callable[[bytes | bytearray | memoryview], M]:
+    """``cls.decode`` without the per-call look-up, for a subscriber that decodes many."""
+    return (_PLANS.get(cls) or _plan(cls)).decode
 
 
 def _array_check(name: str, spec: ArraySpec) -> Callable[[Any, dict[str, int]], np.ndarray]:
@@ -203,11 +222,19 @@ def _array_check(name: str, spec: ArraySpec) -> Callable[[Any, dict[str, int]], 
 
 
 def all_finite(a: np.ndarray) -> bool:
-    """``np.isfinite(a).all()`` for a float array, cheaper on the common path: a finite sum of squares
-    proves every entry finite (inf and nan propagate, squares cannot cancel), so only a non-finite
-    one (a bad entry, or values so large that the sum overflows) needs the entry-by-entry look."""
-    flat = a.reshape(-1)
-    return math.isfinite(flat @ flat) or bool(np.isfinite(a).all())
+    """``np.isfinite(a).all()`` for a float array, cheaper on the common path: a finite sum proves
+    every entry finite (inf and nan propagate through a sum), so only a non-finite sum (a bad entry,
+    or values so large that the sum overflows) needs the entry-by-entry look. A small vector is
+    summed by CPython (far less code than NumPy's: what counts when caches are cold, as they are for
+    a message that wakes a process). Not ``a @ a``: BLAS wakes its threads for a long vector."""
+    if a.ndim == 1 and a.size <= 64:
+        try:
+            total = sum(memoryview(a))
+        except NotImplementedError:  # a format memoryview cannot read (float16, byte-swapped)
+            total = a.sum(dtype=np.float64)
+    else:
+        total = a.sum()  # a float32 sum that overflows only takes the slow path
+    return math.isfinite(total) or bool(np.isfinite(a).all())
 
 
 # ---- errors: msgspec's message, with the message name, the field and the value ---------------------
@@ -225,7 +252,7 @@ def _explain(cls: type[Message], exc: msgspec.ValidationError, data: Any) -> Sch
     if missing:
         return SchemaError(f"{cls.__name__}: missing field {missing.group(1)!r}")
     if not path:
-        return SchemaError(f"{cls.__name__}: {what}")
+        return SchemaError(f"{cls.__name__}: {what[:1].lower()}{what[1:]}")
     name, value = f"{cls.__name__}{path}", _value(data, _PATH.findall(path))
     if isinstance(value, float) and not math.isfinite(value):
         return SchemaError(f"{name} is not finite: {value!r}")

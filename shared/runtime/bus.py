@@ -26,9 +26,10 @@ from typing import Generic, TypeVar
 import zenoh
 
 from shared.contract.codec import CodecError
-from shared.runtime.config import Settings, ZenohConfig
 from shared.contract.keys import Keys
-from shared.contract.messages import Message, Reply, SchemaError
+from shared.contract.messages import Reply
+from shared.contract.schema import Message, decoder
+from shared.runtime.config import Settings, ZenohConfig
 
 log = logging.getLogger("handover.bus")
 
@@ -199,16 +200,25 @@ class Bus:
     # ---- decoding -----------------------------------------------------------------------------
     def decode(self, key: str, msg_type: type[M], payload: bytes, counter: str = "received") -> M | None:
         """Decode or drop: returns None (logged, counted) for a malformed or invalid payload."""
-        self.counters.inc(counter)
-        try:
-            return msg_type.decode(payload)
-        except (CodecError, SchemaError) as exc:
-            self.counters.inc("dropped")
-            reason = str(exc).split(":")[0]
-            if (key, reason) not in self._logged:
-                self._logged.add((key, reason))
-                log.warning("dropped malformed %s on %s: %s", msg_type.__name__, key, exc)
-            return None
+        return self._decoder(key, msg_type, counter)(payload)
+
+    def _decoder(self, key: str, msg_type: type[M], counter: str = "received") -> Callable[[bytes], M | None]:
+        """`decode` for one key and type, with the message type's cached msgspec decoder bound once."""
+        decode, inc = decoder(msg_type), self.counters.inc
+
+        def decode_or_drop(payload: bytes) -> M | None:
+            inc(counter)
+            try:
+                return decode(payload)
+            except CodecError as exc:  # SchemaError is one
+                inc("dropped")
+                reason = str(exc).split(":")[0]
+                if (key, reason) not in self._logged:
+                    self._logged.add((key, reason))
+                    log.warning("dropped malformed %s on %s: %s", msg_type.__name__, key, exc)
+                return None
+
+        return decode_or_drop
 
     # ---- publish / subscribe ------------------------------------------------------------------
     def publisher(self, key: str, express: bool = False) -> Publisher:
@@ -224,8 +234,10 @@ class Bus:
     def subscribe(self, key: str, msg_type: type[M], callback: Callable[[M], None]) -> None:
         """Call ``callback(msg)`` on Zenoh's thread for every valid message on ``key``."""
 
+        decode = self._decoder(key, msg_type)
+
         def on_sample(sample: zenoh.Sample) -> None:
-            msg = self.decode(key, msg_type, sample.payload.to_bytes())
+            msg = decode(sample.payload.to_bytes())
             if msg is None:
                 return
             try:
@@ -264,9 +276,10 @@ class Bus:
     def queryable(self, key: str, request_type: type[M], handler: Callable[[M], Reply]) -> None:
         """Answer requests on ``key``; a malformed request or a failing handler gets an error reply."""
 
+        decode = self._decoder(key, request_type, counter="requests")
+
         def on_query(query: zenoh.Query) -> None:
-            payload = query.payload.to_bytes() if query.payload is not None else b""
-            req = self.decode(key, request_type, payload, counter="requests")
+            req = decode(query.payload.to_bytes() if query.payload is not None else b"")
             if req is None:
                 reply = Reply(t=0.0, ok=False, error=f"malformed {request_type.__name__} request")
             else:
