@@ -99,7 +99,9 @@ def ext_hook(code: int, data: memoryview) -> Any:
         raise CodecError(f"unknown msgpack extension code {code}")
     try:
         descr, shape, raw = _body_decoder.decode(data)
-        dtype = _dtype(descr)
+        dtype = _DTYPES.get(descr) if descr.__class__ is str else None
+        if dtype is None:
+            dtype = _dtype(descr)
         count = shape[0] if len(shape) == 1 else math.prod(shape)
         if dtype.itemsize * count != len(raw):
             raise CodecError(f"array payload has {len(raw)} bytes, expected {dtype.itemsize * count}")

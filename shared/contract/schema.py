@@ -222,19 +222,23 @@ def _array_check(name: str, spec: ArraySpec) -> Callable[[Any, dict[str, int]], 
 
 
 def all_finite(a: np.ndarray) -> bool:
-    """``np.isfinite(a).all()`` for a float array, cheaper on the common path: a finite sum proves
-    every entry finite (inf and nan propagate through a sum), so only a non-finite sum (a bad entry,
-    or values so large that the sum overflows) needs the entry-by-entry look. A small vector is
-    summed by CPython (far less code than NumPy's: what counts when caches are cold, as they are for
-    a message that wakes a process). Not ``a @ a``: BLAS wakes its threads for a long vector."""
+    """``np.isfinite(a).all()`` for a float array, cheaper on the common path: a finite sum (of
+    squares, which cannot cancel) proves every entry finite, as inf and nan propagate; only a
+    non-finite one (a bad entry, or values so large that the sum overflows) needs the look at every
+    entry. A small vector is summed by CPython: far less code than NumPy's, which is what counts
+    when caches are cold, as they are for a message that wakes a process. A large array is one
+    pass of BLAS's dot, without the temporary array that ``np.isfinite`` writes."""
     if a.ndim == 1 and a.size <= 64:
         try:
-            total = sum(memoryview(a))
+            if math.isfinite(sum(memoryview(a))):
+                return True
         except NotImplementedError:  # a format memoryview cannot read (float16, byte-swapped)
-            total = a.sum(dtype=np.float64)
+            pass
     else:
-        total = a.sum()  # a float32 sum that overflows only takes the slow path
-    return math.isfinite(total) or bool(np.isfinite(a).all())
+        flat = a.reshape(-1)
+        if math.isfinite(flat @ flat):
+            return True
+    return bool(np.isfinite(a).all())
 
 
 # ---- errors: msgspec's message, with the message name, the field and the value ---------------------
