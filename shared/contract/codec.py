@@ -69,10 +69,12 @@ def enc_hook(obj: Any) -> Any:
         else:
             descr = dtype.str if dtype.fields is None and dtype.subdtype is None \
                 else _descr_to_wire(npformat.dtype_to_descr(dtype))
-        # a small array goes in as bytes (tobytes is C order whatever the layout); a large contiguous
-        # one as a view, copied once, into the ext body
-        raw = memoryview(obj.reshape(-1).view(np.uint8)) if obj.nbytes > 1024 and obj.flags.c_contiguous \
-            else obj.tobytes()
+        # a large C-contiguous array in a native format goes in as a view, copied once, into the ext
+        # body; anything else as bytes (tobytes is C order whatever the layout)
+        try:
+            raw = memoryview(obj).cast("B") if obj.nbytes > 1024 else obj.tobytes()
+        except (TypeError, ValueError):  # not C-contiguous, or a format memoryview cannot cast
+            raw = obj.tobytes()
         return msgspec.msgpack.Ext(NDARRAY_EXT, _body_encoder.encode((descr, obj.shape, raw)))
     if isinstance(obj, np.generic):
         return obj.item()

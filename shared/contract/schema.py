@@ -225,9 +225,9 @@ def all_finite(a: np.ndarray) -> bool:
     """``np.isfinite(a).all()`` for a float array, cheaper on the common path: a finite sum (of
     squares, which cannot cancel) proves every entry finite, as inf and nan propagate; only a
     non-finite one (a bad entry, or values so large that the sum overflows) needs the look at every
-    entry. A small vector is summed by CPython: far less code than NumPy's, which is what counts
-    when caches are cold, as they are for a message that wakes a process. A large array is one
-    pass of BLAS's dot, without the temporary array that ``np.isfinite`` writes."""
+    entry. The cost that counts is the code run, not the data: caches are cold for a message that
+    wakes a process, and one call into NumPy's ufunc machinery then costs more than a copy of 100 KB.
+    So a small vector is summed by CPython and a large array by one BLAS dot."""
     if a.ndim == 1 and a.size <= 64:
         try:
             if math.isfinite(sum(memoryview(a))):
@@ -235,8 +235,8 @@ def all_finite(a: np.ndarray) -> bool:
         except NotImplementedError:  # a format memoryview cannot read (float16, byte-swapped)
             pass
     else:
-        flat = a.reshape(-1)
-        if math.isfinite(flat @ flat):
+        flat = a if a.ndim == 1 else a.reshape(-1)
+        if math.isfinite(flat.dot(flat)):  # ndarray.dot goes to BLAS directly; ``@`` through the ufunc machinery
             return True
     return bool(np.isfinite(a).all())
 
