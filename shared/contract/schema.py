@@ -55,7 +55,8 @@ class ArraySpec:
 
 def array(dtype: str, shape: tuple[int | str | None, ...], finite: bool = True) -> Any:
     """The annotation of a NumPy array field, e.g. ``q: array("<f8", ("T", 7))``."""
-    return Annotated[np.ndarray, Meta(extra={"array": ArraySpec(np.dtype(dtype), tuple(shape), finite)})]
+    # msgspec takes the field as Any: no hook call per array, and the array check converts a list
+    return Annotated[Any, Meta(extra={"array": ArraySpec(np.dtype(dtype), tuple(shape), finite)})]
 
 
 def array_spec(annotation: Any) -> ArraySpec | None:
@@ -116,11 +117,6 @@ class Message(msgspec.Struct, metaclass=_MessageMeta, tag_field="v", tag=1):
 _ENCODER = msgspec.msgpack.Encoder(enc_hook=codec.enc_hook)
 
 
-def _as_array(cls: type, obj: Any) -> np.ndarray:
-    # an array from the codec's ext_hook, or a list from another tool: the field's check sets its dtype
-    return obj if obj.__class__ is np.ndarray else np.asarray(obj)
-
-
 class _Unversioned(msgspec.Struct, tag_field="v", tag=-1):
     """Never a message. msgspec skips a missing tag when it decodes one tagged Struct, but requires it
     in a tagged union: each message decodes as ``Message | _Unversioned``, so ``v`` is required."""
@@ -132,7 +128,7 @@ class _Plan:
     def __init__(self, cls: type[Message]) -> None:
         self.cls = cls
         fields = msgspec.structs.fields(cls)
-        self.decoder = msgspec.msgpack.Decoder(cls | _Unversioned, ext_hook=codec.ext_hook, dec_hook=_as_array)
+        self.decoder = msgspec.msgpack.Decoder(cls | _Unversioned, ext_hook=codec.ext_hook)
         specs = [(f.name, array_spec(f.type)) for f in fields]
         shadow = msgspec.defstruct(f"{cls.__name__}Scalars", [
             (f.name, msgspec.Raw if spec else f.type) for f, (_, spec) in zip(fields, specs)],
