@@ -185,31 +185,40 @@ def decoder(cls: type[M]) -> Callable[[bytes | bytearray | memoryview], M]:
 
 
 def _array_check(name: str, spec: ArraySpec) -> Callable[[Any, dict[str, int]], np.ndarray]:
+    """The check of one array field: converts a list or another numeric dtype, then checks the shape
+    (named dimensions against ``dims``, shared by the message's fields) and finiteness."""
     dtype, shape = spec.dtype, spec.shape
     check_finite = spec.finite and dtype.kind == "f"
     ndim = len(shape)
-    fixed = [(i, s) for i, s in enumerate(shape) if s.__class__ is int]
+    fixed = tuple(shape) if all(s.__class__ is int for s in shape) else None
+    sizes = [(i, s) for i, s in enumerate(shape) if s.__class__ is int]
     named = [(i, s) for i, s in enumerate(shape) if s.__class__ is str]
 
-    def check(value: Any, dims: dict[str, int]) -> np.ndarray:
+    def convert(value: Any) -> np.ndarray:
         if value.__class__ is not np.ndarray:
             try:
                 value = np.asarray(value)
             except Exception as exc:
                 raise SchemaError(f"{name}: not an array ({exc})") from exc
-        if value.dtype is not dtype and value.dtype != dtype:
+        if value.dtype != dtype:
             if value.dtype.kind not in "biuf" or (dtype.kind == "b" and value.dtype.kind != "b"):
                 raise SchemaError(f"{name}: dtype {value.dtype} cannot become {dtype}")
             value = value.astype(dtype)
+        return value
+
+    def check(value: Any, dims: dict[str, int]) -> np.ndarray:
+        if value.__class__ is not np.ndarray or value.dtype is not dtype:
+            value = convert(value)
         got = value.shape
-        if len(got) != ndim:
-            raise SchemaError(f"{name}: shape {got}, expected {ndim} dimensions")
-        for i, want in fixed:
-            if got[i] != want:
-                raise SchemaError(f"{name}: shape {got}, expected {shape}")
-        for i, dim in named:
-            if dims.setdefault(dim, got[i]) != got[i]:
-                raise SchemaError(f"{name}: dimension {dim}={got[i]} disagrees with {dims[dim]}")
+        if got != fixed:
+            if len(got) != ndim:
+                raise SchemaError(f"{name}: shape {got}, expected {ndim} dimensions")
+            for i, want in sizes:
+                if got[i] != want:
+                    raise SchemaError(f"{name}: shape {got}, expected {shape}")
+            for i, dim in named:
+                if dims.setdefault(dim, got[i]) != got[i]:
+                    raise SchemaError(f"{name}: dimension {dim}={got[i]} disagrees with {dims[dim]}")
         if check_finite and not all_finite(value):
             raise SchemaError(f"{name}: contains non-finite values")
         return value
