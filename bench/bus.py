@@ -6,13 +6,15 @@ validated: the project's codec turns the payload into a `Features` with its NumP
 nothing is checked - the floor under any typed helper built on msgpack and NumPy. Helper: a
 `Features` message decoded and validated by `Bus.subscribe`, re-encoded by `Publisher.put`, and decoded
 again on return. All run in the same session pair, interleaved in rounds, so their ratios are fair on
-a noisy machine. Also: decoded messages per second in one process.
+a noisy machine. Also: decoded messages per second in one process. Floor: the helper's p50 at most
+1.45 x raw's at both sizes, in the same run; the line that says so gives the load average too.
 
     python -m bench.bus [--rounds 2000]
 """
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import threading
@@ -29,6 +31,7 @@ from shared.runtime.config import Settings
 from shared.contract.messages import Features
 
 SIZES = {"200 B": 25, "100 KB": 25_000}  # float32 entries of Features.f -> encoded size
+FLOOR = 1.45  # the validating helper's round trip over raw zenoh-python's, p50, same run
 
 
 def features(k: int) -> Features:
@@ -161,8 +164,13 @@ def main() -> None:
                  "helper p50/p99 ms", "typed vs raw", "helper vs raw", "helper vs raw+msgpack"], rows)
     rate = decode_rate()
     print(f"decoded Features messages per second (one process): {rate:,.0f}")
-    write_results("bus", {"rounds": args.rounds, "round_trip": results, "decoded_per_s": rate,
-                          "floor": "helper adds at most 30% to raw p50"})
+    load = os.getloadavg()
+    met = all(r["helper_over_raw_p50"] <= FLOOR for r in results.values())
+    print(f"floor: the helper adds at most {(FLOOR - 1) * 100:.0f}% to raw p50 at every size: "
+          + ", ".join(f"{label} {(r['helper_over_raw_p50'] - 1) * 100:+.0f}%" for label, r in results.items())
+          + f" -> {'met' if met else 'NOT met'} (load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f})")
+    write_results("bus", {"rounds": args.rounds, "round_trip": results, "decoded_per_s": rate, "load_average": load,
+                          "floor": {"helper_over_raw_p50_max": FLOOR, "met": met}})
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import msgspec  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
@@ -128,7 +129,7 @@ def main(argv=None) -> dict:
     sks = sim_data[(320, 240)][2] if scene == "sim" else _skeletons(args.frames)
     if scene == "sim":  # the placement's skeletons again and again, with time running on
         period = sks[-1].t - sks[0].t + 1.0 / 30
-        sks = [HumanSkeleton(**{**vars(sks[k % len(sks)]), "t": sks[k % len(sks)].t + period * (k // len(sks))})
+        sks = [msgspec.structs.replace(sks[k % len(sks)], t=sks[k % len(sks)].t + period * (k // len(sks)))
                for k in range(args.frames)]
     row("truth mode: skeleton -> features", _time(truth.on_skeleton, sks, args.frames), "default sensing model")
     payloads = [s.encode() for s in sks]

@@ -45,6 +45,19 @@ def test_arrays_decode_with_plain_msgpack_as_documented():
     np.testing.assert_array_equal(np.frombuffer(raw, dtype=descr).reshape(shape), arr)
 
 
+@pytest.mark.parametrize("arr", [
+    np.arange(6, dtype="<f4").reshape(2, 3), np.arange(70_000, dtype="<f8"), np.ones(5000, dtype=bool),
+    np.arange(3000, dtype=">i4"), np.arange(4000, dtype="<f8").reshape(80, 50)[::2, ::3], np.zeros((), dtype="<u2"),
+    np.arange(2000).astype("M8[s]"), np.ones(700, dtype="<c16"),
+], ids=lambda a: f"{a.dtype.str}{list(a.shape)}")
+def test_the_wire_bytes_are_the_documented_layout_and_arrays_come_back_writable(arr):
+    documented = msgpack.packb({"a": msgpack.ExtType(NDARRAY_EXT, msgpack.packb([arr.dtype.str, list(arr.shape),
+                                                                                 arr.tobytes()]))})
+    assert packb({"a": arr}) == documented
+    out = unpackb(documented)["a"]
+    assert out.flags.writeable and out.dtype == arr.dtype and out.tobytes() == arr.tobytes()
+
+
 @pytest.mark.parametrize("data", [
     b"", b"\xc1", b"\x92\x01", b"\xd9\x05ab",  # never-used byte, truncated array, truncated string
     msgpack.packb(msgpack.ExtType(7, b"x")),  # unknown extension

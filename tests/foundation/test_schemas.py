@@ -11,7 +11,7 @@ from hypothesis.extra import numpy as hnp
 from shared.contract import messages as msgs
 from shared.contract.codec import packb
 from shared.contract.messages import ALL_MESSAGES, SchemaError
-from shared.contract.schema import array_spec
+from shared.contract.schema import Message, array_spec
 
 finite = st.floats(-1e6, 1e6, allow_nan=False)
 unit = st.floats(0.0, 1.0)
@@ -88,14 +88,35 @@ def _equal(a, b):
     return a == b
 
 
+def _plain_ext_hook(code, data):  # docs/messages.md: what a tool without this project writes
+    descr, shape, raw = msgpack.unpackb(data)
+    return np.frombuffer(raw, dtype=descr).reshape(shape)
+
+
+def _documented_bytes(msg) -> bytes:
+    """The message as docs/messages.md lays it out, packed by plain msgpack (the wire format)."""
+    def value(v):
+        if isinstance(v, np.ndarray):
+            return msgpack.ExtType(1, msgpack.packb([v.dtype.str, list(v.shape), v.tobytes()]))
+        return v
+
+    return msgpack.packb({k: value(v) for k, v in msg.to_dict().items()})
+
+
 @pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.__name__)
-def test_every_schema_round_trips(cls):
+def test_every_schema_round_trips_and_plain_msgpack_reads_it(cls):
     @settings(max_examples=40, deadline=None)
     @given(messages(cls))
     def check(msg):
-        out = cls.decode(msg.encode())
+        payload = msg.encode()
+        assert payload == _documented_bytes(msg)  # the wire format, byte for byte
+        out = cls.decode(payload)
+        plain = msgpack.unpackb(payload, ext_hook=_plain_ext_hook)
+        assert plain["v"] == cls.VERSION
         for f in msgspec.structs.fields(cls):
             assert _equal(getattr(out, f.name), getattr(msg, f.name)), f.name
+            assert _equal(np.asarray(plain[f.name]) if isinstance(getattr(msg, f.name), np.ndarray) else plain[f.name],
+                          getattr(msg, f.name)), f.name
 
     check()
 
@@ -128,6 +149,62 @@ def test_invalid_content_is_an_error(change, match):
     d.update(change)
     with pytest.raises(SchemaError, match=match):
         msgs.HumanSkeleton.decode(packb(d))
+
+
+_STATE = dict(t=0.0, q=np.zeros(7), dq=np.zeros(7))
+_HEATMAP = dict(t=0.0, p=np.zeros((5, 10), np.float32), p_bar=np.zeros((5, 10), np.float32))
+
+
+@pytest.mark.parametrize("cls, base, change, match", [
+    (msgs.HumanSkeleton, None, {"t": float("nan")}, "not finite"),
+    (msgs.HumanSkeleton, None, {"placement_id": 1.5}, "expected `int"),
+    (msgs.HumanSkeleton, None, {"palm": "abc"}, "dtype"),
+    (msgs.HumanSkeleton, None, {"palm": [[0.0], [1.0, 2.0]]}, "not an array"),
+    (msgs.HumanSkeleton, None, {"head_quat": np.array([1.0, np.inf, 0, 0])}, "non-finite"),
+    (msgs.RobotState, _STATE, {"gripper": 1.5}, "<= 1"),
+    (msgs.RobotState, _STATE, {"q": np.zeros((7, 1))}, "dimensions"),
+    (msgs.RobotState, _STATE, {"trajectory_id": 3}, "expected `str"),
+    (msgs.Clock, {"t": 0.0}, {"rate": float("inf")}, "not finite"),
+    (msgs.Clock, {"t": 0.0}, {"mode": "fast"}, "not one of"),
+    (msgs.Heatmap, _HEATMAP, {"p_hat": -0.1}, "negative"),
+    (msgs.Heatmap, _HEATMAP, {"cell": [-1, 0]}, r"cell\[0\] is negative"),
+    (msgs.Heatmap, _HEATMAP, {"cell": [1, 2, 3]}, "length"),
+    (msgs.Heatmap, _HEATMAP, {"p": np.full((5, 10), 2.0, np.float32)}, "outside"),
+    (msgs.Features, {"t": 0.0, "f": np.array([np.nan], np.float32), "valid": np.array([True])}, {}, "not finite"),
+    (msgs.Heartbeat, {"t": 0.0, "service": "s", "seq": 1, "wall": 0.0}, {"seq": True}, "expected `int"),
+])
+def test_out_of_range_values_and_wrong_types_fail_on_decode_and_on_encode(cls, base, change, match):
+    base = _skeleton().to_dict() if base is None else {"v": cls.VERSION, **base}
+    with pytest.raises(SchemaError, match=match):
+        cls.decode(packb({**base, **change}))
+    base.pop("v")
+    with pytest.raises(SchemaError, match=match):
+        cls(**{**base, **change}).encode()
+
+
+def test_a_payload_without_its_version_is_an_error():
+    d = _skeleton().to_dict()
+    del d["v"]
+    with pytest.raises(SchemaError, match="version None"):
+        msgs.HumanSkeleton.decode(packb(d))
+
+
+def test_a_new_schema_version_is_declared_on_the_class():
+    class Ping(Message, version=2):
+        n: int = 0
+
+    assert Ping.VERSION == 2 and msgpack.unpackb(Ping(t=0.0, n=3).encode())["v"] == 2
+    assert Ping.decode(Ping(t=0.0, n=3).encode()).n == 3
+    with pytest.raises(SchemaError, match="version 1, expected 2"):
+        Ping.decode(packb({"v": 1, "t": 0.0, "n": 3}))
+
+
+def test_from_dict_validates_and_numpy_scalars_encode_as_plain_numbers():
+    msg = msgs.RobotState.from_dict({"v": 1, "t": np.float32(1.5), "q": [0] * 7, "dq": np.zeros(7),
+                                     "gripper": np.float64(0.5), "holding": np.bool_(True)})
+    assert msg.q.dtype == np.float64 and msg.gripper == 0.5 and msg.holding is True
+    with pytest.raises(SchemaError, match="gripper"):
+        msgs.RobotState.from_dict({**msg.to_dict(), "gripper": 2.0})
 
 
 def test_a_missing_field_is_an_error():
