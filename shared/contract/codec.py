@@ -11,8 +11,8 @@ array ``[descr, shape, raw]``:
 Any msgpack library decodes this: read the ext data as msgpack, then reinterpret ``raw`` with the
 dtype and shape. NumPy scalars are sent as plain msgpack numbers/bools.
 
-`enc_hook` and `ext_hook` are the msgspec hooks for this extension; the typed message decoders of
-shared/contract/schema.py use them too.
+`enc_hook` and `ext_hook` are the msgspec hooks for this extension; the message engine
+(shared/contract/schema.py) encodes and decodes its array fields with the same parts.
 """
 from __future__ import annotations
 
@@ -55,27 +55,37 @@ def _descr_from_wire(descr: Any) -> Any:
 # the ext body: msgspec encodes a memoryview as msgpack bin without copying it first, and decodes
 # bin into a memoryview of the payload, so an array is copied once each way
 _body_encoder = msgspec.msgpack.Encoder()
-_body_decoder = msgspec.msgpack.Decoder(tuple[str | list, list[int], memoryview])
+_body_decoder = msgspec.msgpack.Decoder(tuple[str | list, tuple[int, ...], memoryview])
+
+
+def wire_descr(dtype: np.dtype) -> Any:
+    """The ``descr`` of an array of this dtype."""
+    if dtype.kind in "biufc":  # the common case, in as few NumPy calls as possible
+        return dtype.str
+    if dtype.hasobject:
+        raise CodecError("object arrays cannot be encoded")
+    return dtype.str if dtype.fields is None and dtype.subdtype is None \
+        else _descr_to_wire(npformat.dtype_to_descr(dtype))
+
+
+def array_data(arr: np.ndarray) -> bytes | memoryview:
+    """The ``raw`` of an array: a view of a large C-contiguous one in a native format (copied once,
+    into the ext body), else bytes (tobytes is C order whatever the layout)."""
+    try:
+        return memoryview(arr).cast("B") if arr.nbytes > 1024 else arr.tobytes()
+    except (TypeError, ValueError):  # not C-contiguous, or a format memoryview cannot cast
+        return arr.tobytes()
+
+
+def array_ext(descr: Any, shape: tuple[int, ...], raw: bytes | memoryview) -> msgspec.msgpack.Ext:
+    """The array extension of an array's parts."""
+    return msgspec.msgpack.Ext(NDARRAY_EXT, _body_encoder.encode((descr, shape, raw)))
 
 
 def enc_hook(obj: Any) -> Any:
     """msgspec's hook for what msgpack has no type for: NumPy arrays and scalars."""
     if isinstance(obj, np.ndarray):
-        dtype = obj.dtype
-        if dtype.kind in "biufc":  # the common case, in as few NumPy calls as possible
-            descr = dtype.str
-        elif dtype.hasobject:
-            raise CodecError("object arrays cannot be encoded")
-        else:
-            descr = dtype.str if dtype.fields is None and dtype.subdtype is None \
-                else _descr_to_wire(npformat.dtype_to_descr(dtype))
-        # a large C-contiguous array in a native format goes in as a view, copied once, into the ext
-        # body; anything else as bytes (tobytes is C order whatever the layout)
-        try:
-            raw = memoryview(obj).cast("B") if obj.nbytes > 1024 else obj.tobytes()
-        except (TypeError, ValueError):  # not C-contiguous, or a format memoryview cannot cast
-            raw = obj.tobytes()
-        return msgspec.msgpack.Ext(NDARRAY_EXT, _body_encoder.encode((descr, obj.shape, raw)))
+        return array_ext(wire_descr(obj.dtype), obj.shape, array_data(obj))
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot encode {type(obj).__name__}")
@@ -95,15 +105,21 @@ def _dtype(descr: Any) -> np.dtype:
     return npformat.descr_to_dtype(_descr_from_wire(descr))
 
 
-def ext_hook(code: int, data: memoryview) -> Any:
-    """msgspec's hook for msgpack extensions: the array extension becomes a (writable) NumPy array."""
-    if code != NDARRAY_EXT:
-        raise CodecError(f"unknown msgpack extension code {code}")
+def read_array(data: bytes | memoryview) -> tuple[Any, tuple[int, ...], memoryview]:
+    """The ``[descr, shape, raw]`` in an array extension's data (``raw`` a view of it)."""
     try:
-        descr, shape, raw = _body_decoder.decode(data)
-        dtype = _DTYPES.get(descr) if descr.__class__ is str else None
+        return _body_decoder.decode(data)
+    except msgspec.DecodeError as exc:
+        raise CodecError(f"malformed array extension: {exc}") from None
+
+
+def new_array(descr: Any, shape: tuple[int, ...], raw: memoryview, dtype: np.dtype | None = None) -> np.ndarray:
+    """A writable array of its own from an extension's parts (``dtype``: descr's, where the caller has it)."""
+    try:
         if dtype is None:
-            dtype = _dtype(descr)
+            dtype = _DTYPES.get(descr) if descr.__class__ is str else None
+            if dtype is None:
+                dtype = _dtype(descr)
         count = shape[0] if len(shape) == 1 else math.prod(shape)
         if dtype.itemsize * count != len(raw):
             raise CodecError(f"array payload has {len(raw)} bytes, expected {dtype.itemsize * count}")
@@ -114,6 +130,13 @@ def ext_hook(code: int, data: memoryview) -> Any:
         raise
     except Exception as exc:  # any malformed ext payload is one typed error
         raise CodecError(f"malformed array extension: {exc}") from exc
+
+
+def ext_hook(code: int, data: memoryview) -> Any:
+    """msgspec's hook for msgpack extensions: the array extension becomes a (writable) NumPy array."""
+    if code != NDARRAY_EXT:
+        raise CodecError(f"unknown msgpack extension code {code}")
+    return new_array(*read_array(data))
 
 
 _encoder = msgspec.msgpack.Encoder(enc_hook=enc_hook)

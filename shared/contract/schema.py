@@ -23,6 +23,7 @@ from typing import Annotated, Any, Callable, ClassVar, TypeVar
 import msgspec
 import numpy as np
 from msgspec import Meta
+from msgspec.msgpack import Ext
 
 from shared.contract import codec
 from shared.contract.codec import CodecError
@@ -55,8 +56,8 @@ class ArraySpec:
 
 def array(dtype: str, shape: tuple[int | str | None, ...], finite: bool = True) -> Any:
     """The annotation of a NumPy array field, e.g. ``q: array("<f8", ("T", 7))``."""
-    # msgspec takes the field as Any: no hook call per array, and the array check converts a list
-    return Annotated[Any, Meta(extra={"array": ArraySpec(np.dtype(dtype), tuple(shape), finite)})]
+    # to msgspec the field is the array extension (decoded in C, no hook call) or a list from another tool
+    return Annotated[Ext | list, Meta(extra={"array": ArraySpec(np.dtype(dtype), tuple(shape), finite)})]
 
 
 def array_spec(annotation: Any) -> ArraySpec | None:
@@ -134,20 +135,18 @@ class _Plan:
             (f.name, msgspec.Raw if spec else f.type) for f, (_, spec) in zip(fields, specs)],
             kw_only=True, tag_field="v", tag=cls.VERSION)
         self.scalars = msgspec.msgpack.Decoder(shadow)
-        self.arrays = [(name, _array_check(f"{cls.__name__}.{name}", spec)) for name, spec in specs if spec]
-
-    def check_arrays(self, msg: Message) -> None:
-        dims: dict[str, int] = {}
-        for name, check in self.arrays:
-            value = getattr(msg, name)
-            checked = check(value, dims)
-            if checked is not value:
-                setattr(msg, name, checked)
+        self.arrays = [(name, _ArrayField(f"{cls.__name__}.{name}", spec)) for name, spec in specs if spec]
 
     def encode(self, msg: Message) -> bytes:
-        self.check_arrays(msg)
+        dims: dict[str, int] = {}
+        wire = {}
+        for name, field in self.arrays:
+            value = getattr(msg, name)
+            checked, wire[name] = field.encoded(value, dims)
+            if checked is not value:
+                setattr(msg, name, checked)
         try:
-            data = _ENCODER.encode(msg)
+            data = _ENCODER.encode(msgspec.structs.replace(msg, **wire) if wire else msg)
         except Exception as exc:
             raise SchemaError(f"{self.cls.__name__}: cannot encode: {exc}") from exc
         try:
@@ -166,7 +165,9 @@ class _Plan:
             raise CodecError(f"malformed msgpack: {exc}") from None
         if msg.__class__ is not self.cls:
             raise SchemaError(f"{self.cls.__name__}: version {msg.__struct_config__.tag}, expected {self.cls.VERSION}")
-        self.check_arrays(msg)
+        dims: dict[str, int] = {}
+        for name, field in self.arrays:
+            setattr(msg, name, field.decoded(getattr(msg, name), dims))
         msg.check()
         return msg
 
@@ -184,46 +185,78 @@ def decoder(cls: type[M]) -> Callable[[bytes | bytearray | memoryview], M]:
     return (_PLANS.get(cls) or _plan(cls)).decode
 
 
-def _array_check(name: str, spec: ArraySpec) -> Callable[[Any, dict[str, int]], np.ndarray]:
-    """The check of one array field: converts a list or another numeric dtype, then checks the shape
-    (named dimensions against ``dims``, shared by the message's fields) and finiteness."""
-    dtype, shape = spec.dtype, spec.shape
-    check_finite = spec.finite and dtype.kind == "f"
-    ndim = len(shape)
-    fixed = tuple(shape) if all(s.__class__ is int for s in shape) else None
-    sizes = [(i, s) for i, s in enumerate(shape) if s.__class__ is int]
-    named = [(i, s) for i, s in enumerate(shape) if s.__class__ is str]
+class _ArrayField:
+    """One array field of one message class: from and to the wire, with its dtype (a list or another
+    numeric dtype is converted), shape (named dimensions agree across the message's fields, in
+    ``dims``) and finiteness checked. The common case touches NumPy as little as it can: the
+    extension's dtype and shape are compared before an array exists, and a small float array's
+    finiteness is summed from its bytes by CPython."""
 
-    def convert(value: Any) -> np.ndarray:
+    def __init__(self, name: str, spec: ArraySpec) -> None:
+        self.name, self.dtype, self.shape = name, spec.dtype, spec.shape
+        self.descr = spec.dtype.str
+        self.finite = spec.finite and spec.dtype.kind == "f"
+        # the memoryview format of a native float32/float64, for the sum over its bytes
+        self.format = spec.dtype.char if spec.dtype.isnative and spec.dtype.char in "fd" else None
+        self.fixed = spec.shape if all(s.__class__ is int for s in spec.shape) else None
+        self.sizes = [(i, s) for i, s in enumerate(spec.shape) if s.__class__ is int]
+        self.named = [(i, s) for i, s in enumerate(spec.shape) if s.__class__ is str]
+
+    def decoded(self, value: Any, dims: dict[str, int]) -> np.ndarray:
+        """The array of a decoded field: an array extension or a list."""
+        if value.__class__ is not Ext:
+            return self.encoded(value, dims)[0]
+        if value.code != codec.NDARRAY_EXT:
+            raise SchemaError(f"{self.name}: msgpack extension {value.code} is not an array")
+        descr, shape, raw = codec.read_array(value.data)
+        if descr != self.descr:  # another dtype: converted, if it can be
+            return self.encoded(codec.new_array(descr, shape, raw), dims)[0]
+        if shape != self.fixed:
+            self.check_shape(shape, dims)
+        arr = codec.new_array(descr, shape, raw, self.dtype)
+        if self.finite and not self.all_finite(arr, raw):
+            raise SchemaError(f"{self.name}: contains non-finite values")
+        return arr
+
+    def encoded(self, value: Any, dims: dict[str, int]) -> tuple[np.ndarray, Ext]:
+        """The checked array of a field's value, and its array extension."""
+        if value.__class__ is not np.ndarray or value.dtype is not self.dtype:
+            value = self.convert(value)
+        shape = value.shape
+        if shape != self.fixed:
+            self.check_shape(shape, dims)
+        raw = codec.array_data(value)
+        if self.finite and not self.all_finite(value, raw):
+            raise SchemaError(f"{self.name}: contains non-finite values")
+        return value, codec.array_ext(self.descr, shape, raw)
+
+    def convert(self, value: Any) -> np.ndarray:
         if value.__class__ is not np.ndarray:
             try:
                 value = np.asarray(value)
             except Exception as exc:
-                raise SchemaError(f"{name}: not an array ({exc})") from exc
-        if value.dtype != dtype:
-            if value.dtype.kind not in "biuf" or (dtype.kind == "b" and value.dtype.kind != "b"):
-                raise SchemaError(f"{name}: dtype {value.dtype} cannot become {dtype}")
-            value = value.astype(dtype)
+                raise SchemaError(f"{self.name}: not an array ({exc})") from exc
+        if value.dtype != self.dtype:
+            if value.dtype.kind not in "biuf" or (self.dtype.kind == "b" and value.dtype.kind != "b"):
+                raise SchemaError(f"{self.name}: dtype {value.dtype} cannot become {self.dtype}")
+            value = value.astype(self.dtype)
         return value
 
-    def check(value: Any, dims: dict[str, int]) -> np.ndarray:
-        if value.__class__ is not np.ndarray or value.dtype is not dtype:
-            value = convert(value)
-        got = value.shape
-        if got != fixed:
-            if len(got) != ndim:
-                raise SchemaError(f"{name}: shape {got}, expected {ndim} dimensions")
-            for i, want in sizes:
-                if got[i] != want:
-                    raise SchemaError(f"{name}: shape {got}, expected {shape}")
-            for i, dim in named:
-                if dims.setdefault(dim, got[i]) != got[i]:
-                    raise SchemaError(f"{name}: dimension {dim}={got[i]} disagrees with {dims[dim]}")
-        if check_finite and not all_finite(value):
-            raise SchemaError(f"{name}: contains non-finite values")
-        return value
+    def check_shape(self, got: tuple[int, ...], dims: dict[str, int]) -> None:
+        if len(got) != len(self.shape):
+            raise SchemaError(f"{self.name}: shape {got}, expected {len(self.shape)} dimensions")
+        for i, want in self.sizes:
+            if got[i] != want:
+                raise SchemaError(f"{self.name}: shape {got}, expected {self.shape}")
+        for i, dim in self.named:
+            if dims.setdefault(dim, got[i]) != got[i]:
+                raise SchemaError(f"{self.name}: dimension {dim}={got[i]} disagrees with {dims[dim]}")
 
-    return check
+    def all_finite(self, arr: np.ndarray, raw: bytes | memoryview) -> bool:
+        if self.format is not None and len(raw) <= 512:
+            if math.isfinite(sum(memoryview(raw).cast(self.format))):
+                return True
+        return all_finite(arr)
 
 
 def all_finite(a: np.ndarray) -> bool:

@@ -158,7 +158,7 @@ _HEATMAP = dict(t=0.0, p=np.zeros((5, 10), np.float32), p_bar=np.zeros((5, 10), 
 @pytest.mark.parametrize("cls, base, change, match", [
     (msgs.HumanSkeleton, None, {"t": float("nan")}, "not finite"),
     (msgs.HumanSkeleton, None, {"placement_id": 1.5}, "expected `int"),
-    (msgs.HumanSkeleton, None, {"palm": "abc"}, "dtype"),
+    (msgs.HumanSkeleton, None, {"palm": "abc"}, r"expected `ext \| array`|dtype <U3 cannot become"),
     (msgs.HumanSkeleton, None, {"palm": [[0.0], [1.0, 2.0]]}, "not an array"),
     (msgs.HumanSkeleton, None, {"head_quat": np.array([1.0, np.inf, 0, 0])}, "non-finite"),
     (msgs.RobotState, _STATE, {"gripper": 1.5}, "<= 1"),
