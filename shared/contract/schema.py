@@ -5,12 +5,13 @@ time, seconds, of the input it answers) and its fields; NumPy arrays travel as t
 extension (shared/contract/codec.py), or as plain msgpack lists from other tools.
 
 msgspec checks in C what a type can say: the version, required fields, scalar types, Literals and
-ranges (`Finite`, `Time`, `Unit`, `Cell`). Python checks the rest, per class with closures built
-once: array dtype (lists and other numeric dtypes are converted), shape with dimension names shared
-between fields, finiteness, then the class's own `check`. Any failure raises `SchemaError`.
+ranges (`Finite`, `Time`, `Unit`, `Cell`). Python checks the rest, with a plan built once per class:
+each array field's dtype (a list or another numeric dtype is converted), shape (dimension names
+shared between fields) and finiteness, then the class's own `check`. Any failure raises `SchemaError`.
 
-Encoding validates too: arrays are checked, the message is encoded, and the bytes are checked by a
-second msgspec decoder whose array fields are `msgspec.Raw` (no Python code, no copy).
+Encoding validates too: the array fields are checked and turned into extensions, the message is
+encoded, and msgspec checks the scalars in the bytes with a second decoder whose array fields are
+`msgspec.Raw` (no Python code, no copy).
 """
 from __future__ import annotations
 
@@ -260,12 +261,12 @@ class _ArrayField:
 
 
 def all_finite(a: np.ndarray) -> bool:
-    """``np.isfinite(a).all()`` for a float array, cheaper on the common path: a finite sum (of
-    squares, which cannot cancel) proves every entry finite, as inf and nan propagate; only a
+    """``np.isfinite(a).all()`` for a float array, cheaper on the common path: a finite sum proves
+    every entry finite, as inf and nan propagate (and a sum of squares cannot cancel); only a
     non-finite one (a bad entry, or values so large that the sum overflows) needs the look at every
     entry. The cost that counts is the code run, not the data: caches are cold for a message that
     wakes a process, and one call into NumPy's ufunc machinery then costs more than a copy of 100 KB.
-    So a small vector is summed by CPython and a large array by one BLAS dot."""
+    So a small vector is summed by CPython, a large array squared and summed by one BLAS dot."""
     if a.ndim == 1 and a.size <= 64:
         try:
             if math.isfinite(sum(memoryview(a))):
