@@ -14,9 +14,8 @@ from typing import Literal
 import msgspec
 import numpy as np
 
+# Message and SchemaError are imported from here by the services too
 from shared.contract.schema import Cell, Finite, Message, SchemaError, Unit, all_finite, array
-
-__all__ = ["ALL_MESSAGES", "Message", "SchemaError"]
 
 
 # =============================================================================================
@@ -54,9 +53,9 @@ class HumanSkeleton(Message):
     placement_id: int | None = None
 
     def check(self) -> None:
-        q = self.head_quat
-        if not 0.81 < q @ q < 1.21:  # 0.9 < norm < 1.1
-            raise SchemaError(f"HumanSkeleton.head_quat is not a unit quaternion (norm {np.sqrt(q @ q):.3f})")
+        norm2 = self.head_quat.dot(self.head_quat)
+        if not 0.81 < norm2 < 1.21:  # 0.9 < norm < 1.1
+            raise SchemaError(f"HumanSkeleton.head_quat is not a unit quaternion (norm {norm2 ** 0.5:.3f})")
 
 
 class CameraFrame(Message):
