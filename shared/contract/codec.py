@@ -1,4 +1,4 @@
-"""msgpack codec with an exact NumPy array extension.
+"""msgpack codec with an exact NumPy array extension (msgspec underneath).
 
 Wire format of an array: msgpack ExtType code ``NDARRAY_EXT = 1`` whose data is itself a msgpack
 array ``[descr, shape, raw]``:
@@ -10,13 +10,16 @@ array ``[descr, shape, raw]``:
 
 Any msgpack library decodes this: read the ext data as msgpack, then reinterpret ``raw`` with the
 dtype and shape. NumPy scalars are sent as plain msgpack numbers/bools.
+
+`enc_hook` and `ext_hook` are the msgspec hooks for this extension; the message engine
+(shared/contract/schema.py) encodes and decodes its array fields with the same parts.
 """
 from __future__ import annotations
 
 import math
 from typing import Any
 
-import msgpack
+import msgspec
 import numpy as np
 from numpy.lib import format as npformat
 
@@ -49,15 +52,40 @@ def _descr_from_wire(descr: Any) -> Any:
     return descr
 
 
-def _default(obj: Any) -> Any:
+# the ext body: msgspec encodes a memoryview as msgpack bin without copying it first, and decodes
+# bin into a memoryview of the payload, so an array is copied once each way
+_body_encoder = msgspec.msgpack.Encoder()
+_body_decoder = msgspec.msgpack.Decoder(tuple[str | list, tuple[int, ...], memoryview])
+
+
+def wire_descr(dtype: np.dtype) -> Any:
+    """The ``descr`` of an array of this dtype."""
+    if dtype.kind in "biufc":  # the common case, in as few NumPy calls as possible
+        return dtype.str
+    if dtype.hasobject:
+        raise CodecError("object arrays cannot be encoded")
+    return dtype.str if dtype.fields is None and dtype.subdtype is None \
+        else _descr_to_wire(npformat.dtype_to_descr(dtype))
+
+
+def array_data(arr: np.ndarray) -> bytes | memoryview:
+    """The ``raw`` of an array: a view of a large C-contiguous one in a native format (copied once,
+    into the ext body), else bytes (tobytes is C order whatever the layout)."""
+    try:
+        return memoryview(arr).cast("B") if arr.nbytes > 1024 else arr.tobytes()
+    except (TypeError, ValueError):  # not C-contiguous, or a format memoryview cannot cast
+        return arr.tobytes()
+
+
+def array_ext(descr: Any, shape: tuple[int, ...], raw: bytes | memoryview) -> msgspec.msgpack.Ext:
+    """The array extension of an array's parts."""
+    return msgspec.msgpack.Ext(NDARRAY_EXT, _body_encoder.encode((descr, shape, raw)))
+
+
+def enc_hook(obj: Any) -> Any:
+    """msgspec's hook for what msgpack has no type for: NumPy arrays and scalars."""
     if isinstance(obj, np.ndarray):
-        if obj.dtype.hasobject:
-            raise CodecError("object arrays cannot be encoded")
-        arr = obj if obj.flags.c_contiguous else obj.copy(order="C")
-        descr = arr.dtype.str if arr.dtype.fields is None and arr.dtype.subdtype is None \
-            else _descr_to_wire(npformat.dtype_to_descr(arr.dtype))
-        data = _packer(None).pack([descr, list(arr.shape), arr.tobytes()])
-        return msgpack.ExtType(NDARRAY_EXT, data)
+        return array_ext(wire_descr(obj.dtype), obj.shape, array_data(obj))
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot encode {type(obj).__name__}")
@@ -77,32 +105,47 @@ def _dtype(descr: Any) -> np.dtype:
     return npformat.descr_to_dtype(_descr_from_wire(descr))
 
 
-def _ext_hook(code: int, data: bytes) -> Any:
-    if code != NDARRAY_EXT:
-        raise CodecError(f"unknown msgpack extension code {code}")
+def read_array(data: bytes | memoryview) -> tuple[Any, tuple[int, ...], memoryview]:
+    """The ``[descr, shape, raw]`` in an array extension's data (``raw`` a view of it)."""
     try:
-        descr, shape, raw = msgpack.unpackb(data, raw=False, use_list=True)
-        dtype = _dtype(descr)
-        shape = tuple(int(s) for s in shape)
-        count = math.prod(shape)
+        return _body_decoder.decode(data)
+    except msgspec.DecodeError as exc:
+        raise CodecError(f"malformed array extension: {exc}") from None
+
+
+def new_array(descr: Any, shape: tuple[int, ...], raw: memoryview, dtype: np.dtype | None = None) -> np.ndarray:
+    """A writable array of its own from an extension's parts (``dtype``: descr's, where the caller has it)."""
+    try:
+        if dtype is None:
+            dtype = _DTYPES.get(descr) if descr.__class__ is str else None
+            if dtype is None:
+                dtype = _dtype(descr)
+        count = shape[0] if len(shape) == 1 else math.prod(shape)
         if dtype.itemsize * count != len(raw):
             raise CodecError(f"array payload has {len(raw)} bytes, expected {dtype.itemsize * count}")
-        return np.frombuffer(raw, dtype=dtype, count=count).reshape(shape).copy()
+        # a bytearray copy makes the array writable and its own, in one NumPy call for a vector
+        arr = np.frombuffer(bytearray(raw), dtype=dtype, count=count)
+        return arr if len(shape) == 1 else arr.reshape(shape)
     except CodecError:
         raise
     except Exception as exc:  # any malformed ext payload is one typed error
         raise CodecError(f"malformed array extension: {exc}") from exc
 
 
-def _packer(default: Any) -> msgpack.Packer:
-    # msgpack's default 256 KiB buffer costs more to allocate than packing a small message does;
-    # the buffer grows as needed for large ones
-    return msgpack.Packer(default=default, use_bin_type=True, buf_size=16 * 1024)
+def ext_hook(code: int, data: memoryview) -> Any:
+    """msgspec's hook for msgpack extensions: the array extension becomes a (writable) NumPy array."""
+    if code != NDARRAY_EXT:
+        raise CodecError(f"unknown msgpack extension code {code}")
+    return new_array(*read_array(data))
+
+
+_encoder = msgspec.msgpack.Encoder(enc_hook=enc_hook)
+_decoder = msgspec.msgpack.Decoder(ext_hook=ext_hook)
 
 
 def packb(obj: Any) -> bytes:
     try:
-        return _packer(_default).pack(obj)
+        return _encoder.encode(obj)
     except CodecError:
         raise
     except Exception as exc:
@@ -111,7 +154,7 @@ def packb(obj: Any) -> bytes:
 
 def unpackb(data: bytes | bytearray | memoryview) -> Any:
     try:
-        return msgpack.unpackb(bytes(data), ext_hook=_ext_hook, raw=False, strict_map_key=False)
+        return _decoder.decode(data)
     except CodecError:
         raise
     except Exception as exc:
