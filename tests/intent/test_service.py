@@ -14,8 +14,11 @@ from shared.runtime.service import run_service
 from tests.conftest import service_process, wait_reply
 
 
-def wait_status(bus, timeout=20.0):
-    return wait_reply(bus, bus.keys.status("intent"), timeout)
+def wait_status(bus, timeout=20.0, loaded=False):
+    """The service's status; with ``loaded``, once its model has loaded (the status queryable answers
+    before that)."""
+    return wait_reply(bus, bus.keys.status("intent"), timeout,
+                      until=(lambda r: r.data.get("arch") is not None) if loaded else (lambda r: True))
 
 
 @pytest.fixture
@@ -73,7 +76,7 @@ def test_the_service_process_starts_and_stops_on_sigterm(router_endpoint, settin
     _, path, _ = small_checkpoint
     with service_process("intent", router_endpoint, HANDOVER_INTENT__CHECKPOINT=str(path)) as proc:
         with Bus(settings, "test") as bus:
-            status = wait_status(bus, timeout=30)
+            status = wait_status(bus, timeout=30, loaded=True)
             assert status.ok and status.data["placeholder"] is False
             assert status.data["grid"] == [5, 10]
         proc.terminate()
@@ -89,9 +92,7 @@ def test_with_default_settings_the_service_uses_the_shipped_checkpoint(settings)
     th.start()
     try:
         with Bus(settings, "test") as bus:
-            deadline = time.monotonic() + 20
-            while (status := wait_status(bus)).data.get("arch") is None and time.monotonic() < deadline:
-                time.sleep(0.1)  # the status queryable answers before the model has loaded
+            status = wait_status(bus, loaded=True)
             assert status.data["checkpoint"] == str(DEFAULT_CHECKPOINT)
             assert status.data["grid"] == [5, 10] and status.data["arch"] == "gru"
     finally:
