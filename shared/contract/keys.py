@@ -39,6 +39,16 @@ class Keys:
         chunks = ["*" if c.startswith("{") else c for c in s.key.split("/")]
         return "/".join((ROOT, self.workcell, *chunks))
 
+    def stream_of(self, key: str) -> Stream | None:
+        """The registry stream a key of this workcell belongs to (a parameter may be ``*``), or None."""
+        head = f"{ROOT}/{self.workcell}/"
+        if not key.startswith(head):
+            return None
+        chunks = key[len(head):].split("/")
+        fits = [s for s in STREAMS if len(s.key.split("/")) == len(chunks) and all(
+            t.startswith("{") or t == c for t, c in zip(s.key.split("/"), chunks))]
+        return min(fits, key=lambda s: len(s.params), default=None)  # the most specific template
+
     def _build(self, s: Stream, args: tuple[str, ...]) -> str:
         if len(args) != len(s.params):
             raise TypeError(f"key {s.name!r} takes {len(s.params)} parameter(s) {s.params}, got {len(args)}")

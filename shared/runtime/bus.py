@@ -143,6 +143,14 @@ class Bus:
         self._entities: list[object] = []
         self._lock = threading.Lock()
         self._logged: set[tuple[str, str]] = set()
+        #: every key this bus has written (published, answered, declared a token on) or read
+        #: (subscribed, asked, watched): what the service really does, reported in its status so a
+        #: test can hold it against the registry
+        self.declared: dict[str, set[str]] = {"reads": set(), "writes": set()}
+
+    def _declare(self, direction: str, key: str) -> None:
+        with self._lock:
+            self.declared[direction].add(key)
 
     # ---- lifecycle ----------------------------------------------------------------------------
     def open(self, role: str | None = None, connect_timeout_s: float = 10.0) -> "Bus":
@@ -222,17 +230,20 @@ class Bus:
 
     # ---- publish / subscribe ------------------------------------------------------------------
     def publisher(self, key: str, express: bool = False) -> Publisher:
+        self._declare("writes", key)
         pub = self.session.declare_publisher(
             key, congestion_control=zenoh.CongestionControl.BLOCK, express=express)
         self._keep(pub)
         return Publisher(self, key, pub)
 
     def publish(self, key: str, msg: Message) -> None:
+        self._declare("writes", key)
         self.session.put(key, msg.encode(), congestion_control=zenoh.CongestionControl.BLOCK)
         self.counters.inc("published")
 
     def subscribe(self, key: str, msg_type: type[M], callback: Callable[[M], None]) -> None:
         """Call ``callback(msg)`` on Zenoh's thread for every valid message on ``key``."""
+        self._declare("reads", key)
 
         decode = self._decoder(key, msg_type)
 
@@ -275,6 +286,7 @@ class Bus:
     # ---- request / reply ----------------------------------------------------------------------
     def queryable(self, key: str, request_type: type[M], handler: Callable[[M], Reply]) -> None:
         """Answer requests on ``key``; a malformed request or a failing handler gets an error reply."""
+        self._declare("writes", key)
 
         decode = self._decoder(key, request_type, counter="requests")
 
@@ -295,6 +307,7 @@ class Bus:
 
     def request(self, key: str, req: Message, timeout: float = 2.0) -> Reply:
         """Send ``req`` to the queryable on ``key`` and return its reply (BusError if none)."""
+        self._declare("reads", key)
         replies = self.session.get(key, payload=req.encode(), timeout=timeout)
         errors = []
         for r in replies:
@@ -309,11 +322,13 @@ class Bus:
 
     # ---- liveliness ---------------------------------------------------------------------------
     def declare_token(self, key: str) -> None:
+        self._declare("writes", key)
         self._keep(self.session.liveliness().declare_token(key))
 
     def watch_liveliness(self, key: str, on_change: Callable[[str, bool], None]) -> None:
         """Call ``on_change(last key chunk, alive)`` for every token on ``key`` (a wildcard), current
         tokens first; a crashed process's token disappears within milliseconds."""
+        self._declare("reads", key)
 
         def on_sample(sample: zenoh.Sample) -> None:
             name = str(sample.key_expr).rsplit("/", 1)[-1]

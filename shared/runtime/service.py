@@ -140,6 +140,7 @@ class Service:
             "placeholder": self.placeholder,
             "uptime_s": round(time.time() - self.started_wall, 3),
             "counters": self.counters.snapshot(),
+            "keys": {d: sorted(keys) for d, keys in self.bus.declared.items()} if self.bus else {},
             **self.status(),
         }
 

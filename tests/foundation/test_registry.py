@@ -17,7 +17,7 @@ def test_every_stream_of_the_registry_is_a_key_of_every_workcell():
 
 
 def test_keys_offers_nothing_that_is_not_in_the_registry():
-    generic = {"workcell", "key", "pattern", "all", "alive_all", "heartbeat_all"}
+    generic = {"workcell", "key", "pattern", "stream_of", "all", "alive_all", "heartbeat_all"}
     public = {name for name in dir(Keys) if not name.startswith("_")}
     assert public - generic == {s.name for s in STREAMS}
 
@@ -29,6 +29,14 @@ def test_a_parametrised_key_needs_its_parameters_and_a_pattern_matches_them_all(
     assert k.pattern("heartbeat") == "handover/wc0/health/*" == k.heartbeat_all
     assert k.status("robot_sim") == "handover/wc0/sim/cmd/status"  # the service's own prefix
     assert k.status("a_tool") == "handover/wc0/a_tool/cmd/status"  # outside the registry: its name
+
+
+def test_a_key_is_traced_back_to_its_stream():
+    k = Keys("wc3")
+    assert k.stream_of(k.camera("overhead")).name == "camera"
+    assert k.stream_of(k.heartbeat_all).name == "heartbeat"
+    assert k.stream_of(k.status("planner")).name == "status" and k.stream_of(k.sim_reset).name == "sim_reset"
+    assert k.stream_of("handover/wc3/sim/nothing") is None and k.stream_of(Keys("wc4").clock) is None
 
 
 def test_every_stream_has_one_message_a_writer_and_known_readers():

@@ -12,9 +12,10 @@ import pytest
 
 from shared.contract.keys import Keys
 from shared.contract.registry import SERVICE_NAMES
+from shared.runtime.bus import Bus
 from tools.stack import PROGRAMS
 
-from tests.conftest import ROOT, free_port, running_stack, stop_process
+from tests.conftest import ROOT, free_port, running_stack, stop_process, wait_reply
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -72,6 +73,20 @@ def test_up_starts_every_program_and_each_service_is_healthy(stack):
     for name in SERVICE_NAMES:
         assert health[name]["alive"], name
         assert health[name]["heartbeat_age_s"] < 2.0, name
+
+
+def test_every_service_reads_and_writes_only_the_keys_the_registry_gives_it(stack):
+    keys = Keys(stack.settings.workcell)
+    with Bus(stack.settings, "test") as bus:
+        for name in SERVICE_NAMES:
+            declared = wait_reply(bus, keys.status(name)).data["keys"]
+            assert declared["reads"] and declared["writes"], name
+            for key in declared["reads"]:
+                s = keys.stream_of(key)
+                assert s is not None and name in s.readers, f"{name} reads {key}, not in its registry entry"
+            for key in declared["writes"]:
+                s = keys.stream_of(key)
+                assert s is not None and s.writer in (name, "every service"), f"{name} writes {key}"
 
 
 def test_a_service_killed_with_sigkill_is_restarted_and_seen_alive_again(stack):
