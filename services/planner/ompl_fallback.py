@@ -15,6 +15,8 @@ timed uniformly under the joint velocity limits like a STOMP trajectory.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
@@ -158,6 +160,16 @@ def smooth_path(world: World, path: np.ndarray, n: int = 32, passes: int = 30,
 # ---------------------------------------------------------------------------------------------
 def _worker_init(seed: int) -> None:
     _seed_ompl(seed)
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), name="ompl-parent-watch", daemon=True).start()
+
+
+def _exit_with_parent(parent: int, poll_s: float = 0.25) -> None:
+    """End the worker once its parent is gone (SIGKILLed, crashed): the pool's queues keep both pipe
+    ends open in the worker, so it would never see the parent leave and would outlive it, holding
+    multiprocessing's resource tracker alive with it."""
+    while os.getppid() == parent:
+        time.sleep(poll_s)
+    os._exit(0)
 
 
 def _worker_solve(world: World, q0: np.ndarray, qg: np.ndarray, time_limit: float, resolution: float) -> OmplResult:

@@ -1,6 +1,10 @@
 """The OMPL fallback: takes over when STOMP fails, returns a valid path, never stalls the caller."""
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 
@@ -13,6 +17,7 @@ from services.planner.ompl_fallback import OmplWorker
 from services.planner.stomp import StompConfig, quintic_seed
 from shared.workcell import arm
 from services.planner.config import PlannerConfig
+from tests.conftest import ROOT
 
 
 def _wall_problem(goals):
@@ -72,3 +77,40 @@ def test_ompl_runs_in_a_worker_process_and_does_not_stall_other_threads(goals):
         assert len(ticks) > 5 and gaps.max() < 0.1  # the solve never held this process's GIL
     finally:
         worker.close()
+
+
+_OWNER = """
+import sys, time
+from services.planner.ompl_fallback import OmplWorker
+w = OmplWorker(seed=0)
+w.warm_up()
+print(" ".join(str(p.pid) for p in w._pool._processes.values()), flush=True)
+time.sleep(120)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:  # a zombie is gone for our purpose
+        return f.read().split(")")[-1].split()[0] != "Z"
+
+
+@pytest.mark.slow
+def test_the_worker_does_not_outlive_a_planner_killed_with_sigkill():
+    owner = subprocess.Popen([sys.executable, "-c", _OWNER], cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        (worker_pid,) = map(int, owner.stdout.readline().split())
+        assert _alive(worker_pid)
+        owner.send_signal(signal.SIGKILL)
+        owner.wait(timeout=10)
+        deadline = time.monotonic() + 5.0
+        while _alive(worker_pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _alive(worker_pid), "the OMPL worker outlived its killed parent"
+    finally:
+        if owner.poll() is None:
+            owner.kill()
+            owner.wait()
