@@ -27,6 +27,11 @@ LAYOUT_VERSION = 1
 GROUPS: tuple[tuple[str, int], ...] = (
     ("palm", 3), ("elbow", 3), ("shoulder", 3), ("head", 3), ("normal", 3), ("psi", 2),
 )
+#: the paper's two cues (its ablations): the arm's gesture and the head's gaze; together every group
+CUES: dict[str, tuple[str, ...]] = {
+    "gesture": ("palm", "elbow", "shoulder"),
+    "gaze": ("head", "normal", "psi"),
+}
 _AXES = "xyz"
 POSITION_NAMES: tuple[str, ...] = tuple(f"{g}.{_AXES[k]}" for g, n in GROUPS for k in range(n))
 VELOCITY_NAMES: tuple[str, ...] = tuple(f"d_{name}" for name in POSITION_NAMES)

@@ -23,16 +23,14 @@ import torch
 from tqdm import tqdm
 
 from services.intent.checkpoint import Checkpoint
+from shared.contract.features import CUES
 from studies.intent.data import PlacementSet, make_batch
 from services.intent.labels import placement_loss
 from services.intent.model import FeatureNormalizer, build_model
 
-#: the feature groups (services/perception/features.py GROUPS) of each ablation; each group's
-#: velocities (``d_<group>.<axis>``) go with it. Names come from the dataset's meta.
-FEATURE_GROUPS = {
-    "gesture": ("palm", "elbow", "shoulder"),
-    "gaze": ("head", "normal", "psi"),
-}
+#: the feature groups of each ablation: the contract's cues (shared/contract/features.py); each
+#: group's velocities (``d_<group>.<axis>``) go with it. Names come from the dataset's meta.
+FEATURE_GROUPS = CUES
 
 
 @dataclass

@@ -138,3 +138,10 @@ def test_features_are_stamped_with_the_given_input_time_and_carry_the_layout():
     feats = fx.step(_kp(1.0, placement_id=7), stamp=1.033)
     assert feats.t == 1.033 and feats.layout == LAYOUT_VERSION and feats.placement_id == 7
     assert feats.f.dtype == np.float32 and feats.f.shape == (FEATURE_SIZE,)
+
+
+def test_the_two_cues_of_the_paper_split_the_position_groups_between_them():
+    from shared.contract.features import CUES, GROUPS
+
+    gesture, gaze = CUES["gesture"], CUES["gaze"]
+    assert not set(gesture) & set(gaze) and sorted(gesture + gaze) == sorted(g for g, _ in GROUPS)
