@@ -16,6 +16,7 @@ dtype and shape. NumPy scalars are sent as plain msgpack numbers/bools.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import Any
 
@@ -143,19 +144,22 @@ _encoder = msgspec.msgpack.Encoder(enc_hook=enc_hook)
 _decoder = msgspec.msgpack.Decoder(ext_hook=ext_hook)
 
 
-def packb(obj: Any) -> bytes:
+@contextlib.contextmanager
+def _as_codec_error(what: str):
+    """Any failure inside becomes one typed `CodecError` (a `CodecError` passes unchanged)."""
     try:
-        return _encoder.encode(obj)
+        yield
     except CodecError:
         raise
     except Exception as exc:
-        raise CodecError(f"cannot encode: {exc}") from exc
+        raise CodecError(f"{what}: {exc}") from exc
+
+
+def packb(obj: Any) -> bytes:
+    with _as_codec_error("cannot encode"):
+        return _encoder.encode(obj)
 
 
 def unpackb(data: bytes | bytearray | memoryview) -> Any:
-    try:
+    with _as_codec_error("malformed msgpack"):
         return _decoder.decode(data)
-    except CodecError:
-        raise
-    except Exception as exc:
-        raise CodecError(f"malformed msgpack: {exc}") from exc
