@@ -5,14 +5,13 @@ robot-state period; when the machine cannot keep up the sim falls behind (counte
 the status) rather than skipping physics. ``sim.mode = "lockstep"`` in a service process means
 "unpaced": as fast as the CPU allows (batch studies normally run the cores in-process instead).
 
-Requests (queryables) and trajectories arrive on Zenoh threads; they are applied by the run loop
-between steps (trajectories at the sim time they are picked up) or under the simulator lock
-(requests), so the core never sees two threads at once. A bad request gets ``Reply(ok=False)`` and
+Trajectories wait in a Zenoh FIFO channel that the run loop drains between steps (they start at
+the sim time they are picked up); requests (queryables) arrive on Zenoh threads and run under the
+simulator lock, so the core never sees two threads at once. A bad request gets ``Reply(ok=False)`` and
 the sim keeps running. Reset keeps the clock running (sim time never goes backwards on the bus).
 """
 from __future__ import annotations
 
-import queue
 import threading
 import time
 from typing import Any
@@ -33,7 +32,6 @@ class RobotSimService(Service):
         super().__init__(settings)
         self.sim = Simulator(settings)
         self.lock = threading.Lock()
-        self.trajectories: queue.Queue[Trajectory] = queue.Queue(maxsize=100)
         self._planner_seen = threading.Event()
         self._rate_changed = threading.Event()
         self.lag_s = 0.0
@@ -52,20 +50,13 @@ class RobotSimService(Service):
         }
         for name in CAMERA_NAMES:
             self.pubs[f"camera/{name}"] = bus.publisher(k.camera(name))
-        bus.subscribe(k.trajectory, Trajectory, self._on_trajectory)
+        self.trajectories = bus.subscribe_channel(k.trajectory, Trajectory)
         bus.subscribe(k.planner_status, PlannerStatus, lambda _m: self._planner_seen.set())
         bus.subscribe(k.heartbeat("planner"), Heartbeat, lambda _m: self._planner_seen.set())
         bus.queryable(k.sim_reset, ResetRequest, self._on_reset)
         bus.queryable(k.sim_placement, PlacementRequest, self._on_placement)
         bus.queryable(k.sim_state, StatusRequest, self._on_state)
         bus.queryable(k.sim_stop, StopRequest, self._on_stop)
-
-    def _on_trajectory(self, traj: Trajectory) -> None:
-        self._planner_seen.set()
-        try:
-            self.trajectories.put_nowait(traj)
-        except queue.Full:
-            self.counters.inc("trajectories_dropped")
 
     def _on_reset(self, req: ResetRequest) -> Reply:
         rate = getattr(req, "rate", None)
@@ -78,7 +69,7 @@ class RobotSimService(Service):
             except (TypeError, ValueError) as exc:
                 self.counters.inc("bad_requests")
                 return Reply(t=self.sim.t, ok=False, error=f"bad participant style: {exc}")
-            self._drain_trajectories()
+            self.trajectories.drain()  # not yet picked up: dropped, as the simulator drops its own
             if rate is not None:
                 self.sim.rate = float(rate)
                 self._rate_changed.set()
@@ -107,27 +98,17 @@ class RobotSimService(Service):
             self.sim.stop(req.reason)
             return Reply(t=self.sim.t, ok=True, data={"reason": req.reason})
 
-    def _drain_trajectories(self) -> None:
-        while True:
-            try:
-                self.trajectories.get_nowait()
-            except queue.Empty:
-                return
-
     # ---- loop -----------------------------------------------------------------------------------
     def _realtime_stats(self) -> dict[str, float]:
         return {"lag_s": round(self.lag_s, 4), "wall_per_sim": round(self.wall_per_sim, 4),
                 "rate": self.sim.rate}
 
     def _apply_inputs(self) -> None:
-        if self._planner_seen.is_set():
+        trajectories = self.trajectories.drain()
+        if trajectories or self._planner_seen.is_set():
             self._planner_seen.clear()
             self.sim.planner_alive()
-        while True:
-            try:
-                traj = self.trajectories.get_nowait()
-            except queue.Empty:
-                return
+        for traj in trajectories:
             try:
                 self.sim.submit_trajectory(traj)
             except TrajectoryRejected as exc:

@@ -122,6 +122,22 @@ class Latest(Generic[M]):
         return self.get()
 
 
+class Channel(Generic[M]):
+    """The receiving end of `Bus.subscribe_channel`."""
+
+    def __init__(self, sub: zenoh.Subscriber, decode: Callable[[bytes], M | None]) -> None:
+        self._sub, self._decode = sub, decode
+
+    def drain(self) -> list[M]:
+        """Every valid message waiting now, oldest first (malformed ones dropped and counted)."""
+        out = []
+        while (sample := self._sub.try_recv()) is not None:
+            msg = self._decode(sample.payload.to_bytes())
+            if msg is not None:
+                out.append(msg)
+        return out
+
+
 class Publisher(Generic[M]):
     def __init__(self, bus: "Bus", key: str, pub: zenoh.Publisher) -> None:
         self._bus, self.key, self._pub = bus, key, pub
@@ -258,6 +274,15 @@ class Bus:
                 log.exception("subscriber callback for %s failed", key)
 
         self._keep(self.session.declare_subscriber(key, on_sample))
+
+    def subscribe_channel(self, key: str, msg_type: type[M], capacity: int = 100) -> "Channel[M]":
+        """Samples on ``key`` wait in a Zenoh FIFO channel until a loop that polls anyway (robot_sim's
+        step loop) takes them with `Channel.drain`; nothing runs on Zenoh's thread. A full channel
+        holds the sender back (backpressure) rather than dropping."""
+        self._declare("reads", key)
+        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._keep(sub)
+        return Channel(sub, self._decoder(key, msg_type))
 
     def subscribe_latest(self, key: str, msg_type: type[M]) -> Latest[M]:
         latest: Latest[M] = Latest()
