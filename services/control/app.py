@@ -18,9 +18,13 @@ from __future__ import annotations
 import json
 import secrets
 import threading
-from typing import Any, Callable, Literal
+import math
+from typing import Annotated, Any, Callable, Literal
 
-from fastapi import Depends, FastAPI, Header, HTTPException, Query, Response, status
+from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request, Response, status
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field, field_validator
 
 from services.control.metrics import summarize
@@ -29,17 +33,25 @@ from services.control.trials import TrialRunner, TrialSpec, random_slots
 from shared.runtime.config import Settings
 
 
+#: seeds are 32-bit (the simulator's generators take any int; the bus carries int64 at most)
+MAX_SEED = 2**32 - 1
+#: the largest id SQLite stores; a larger one names no trial
+MAX_TRIAL_ID = 2**63 - 1
+TrialId = Annotated[int, Field(ge=1, le=MAX_TRIAL_ID)]
+
+
 class TrialRequest(BaseModel):
     """A trial: the same person places cubes in a sequence of slots, the robot picks each one up."""
 
     mode: Literal["preemptive", "reactive"] = Field(description="planner mode for the whole trial")
-    participant_seed: int = Field(0, ge=0, description="the simulated participant (seed of their style)")
+    participant_seed: int = Field(0, ge=0, le=MAX_SEED, description="the simulated participant (seed of their style)")
     style: dict[str, Any] = Field(default_factory=dict, description="overrides of the participant's drawn style")
     slots: list[tuple[int, int]] | None = Field(
-        None, description="cells [i, j] to place in, in order; default: `slot_count` random cells from `seed`")
+        None, max_length=200,
+        description="cells [i, j] to place in, in order (at most 200); default: `slot_count` random cells from `seed`")
     slot_count: int = Field(11, ge=1, le=200, description="number of random slots when `slots` is not given")
-    seed: int = Field(0, ge=0, description="seed of the random slots and of each placement's irregularities")
-    sim_rate: float = Field(1.0, gt=0, le=100, description="sim seconds per wall second")
+    seed: int = Field(0, ge=0, le=MAX_SEED, description="seed of the random slots and of each placement's irregularities")
+    sim_rate: float = Field(1.0, ge=0.1, le=100, allow_inf_nan=False, description="sim seconds per wall second")
 
     @field_validator("slots")
     @classmethod
@@ -62,6 +74,17 @@ def create_app(settings: Settings, store: Store, runner: TrialRunner,
     grid = settings.grid
     lock = threading.Lock()
     worker: dict[str, threading.Thread | None] = {"thread": None}
+
+    @app.exception_handler(RequestValidationError)
+    def invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own 422 body, made JSON-safe: the offending input may be NaN or infinite
+        return JSONResponse(status_code=422, content={"detail": _json_safe(jsonable_encoder(exc.errors()))})
+
+    def stored_trial(trial_id: int) -> dict[str, Any]:
+        trial = store.trial(trial_id) if 1 <= trial_id <= MAX_TRIAL_ID else None
+        if trial is None:
+            raise HTTPException(404, f"no trial {trial_id}")
+        return trial
 
     def require_token(authorization: str | None = Header(None)) -> None:
         token = settings.control.api_token
@@ -94,23 +117,18 @@ def create_app(settings: Settings, store: Store, runner: TrialRunner,
 
     @app.get("/trials/{trial_id}")
     def get_trial(trial_id: int) -> dict[str, Any]:
-        trial = store.trial(trial_id)
-        if trial is None:
-            raise HTTPException(404, f"no trial {trial_id}")
-        return trial
+        return stored_trial(trial_id)
 
     @app.post("/trials/{trial_id}/abort", dependencies=[Depends(require_token)])
     def abort_trial(trial_id: int) -> dict[str, Any]:
-        trial = store.trial(trial_id)
-        if trial is None:
-            raise HTTPException(404, f"no trial {trial_id}")
+        trial = stored_trial(trial_id)
         if runner.current_trial != trial_id:
             raise HTTPException(409, f"trial {trial_id} is not running (status {trial['status']})")
         runner.abort()
         return {"id": trial_id, "abort": "requested"}
 
     @app.get("/metrics")
-    def metrics(trial: list[int] | None = Query(None, description="only these trials (repeat the parameter)")
+    def metrics(trial: list[TrialId] | None = Query(None, description="only these trials (repeat the parameter)")
                 ) -> dict[str, Any]:
         if trial:
             missing = sorted(set(trial) - {t["id"] for t in store.trials()})
@@ -133,3 +151,14 @@ def create_app(settings: Settings, store: Store, runner: TrialRunner,
         return health()
 
     return app
+
+
+def _json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float written as a string (JSON has no NaN or infinity)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_json_safe(v) for v in value]
+    return value

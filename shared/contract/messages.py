@@ -202,7 +202,7 @@ class Heartbeat(Message):
     service: str
     seq: int
     wall: Finite
-    counters: dict = {}
+    counters: dict[str, int] = {}  # flat: health values are untrusted data shown by control and the CLI
     placeholder: bool = False
 
 

@@ -193,3 +193,26 @@ def test_unknown_trials_get_404(client):
     assert client.get("/trials/1").status_code == 404
     r = client.get("/metrics", params={"trial": [1, 2]})
     assert r.status_code == 404 and "1, 2" in r.json()["detail"]
+
+
+@pytest.mark.parametrize("body, fragment", [
+    (b'{"mode": "reactive", "sim_rate": NaN}', "sim_rate"),
+    (b'{"mode": "reactive", "sim_rate": Infinity}', "sim_rate"),
+    (b'{"mode": "reactive", "sim_rate": 1e999}', "sim_rate"),
+    (b'{"mode": "reactive", "sim_rate": 1e-300}', "sim_rate"),
+    (b'{"mode": "reactive", "seed": 9223372036854775808}', "seed"),
+    (b'{"mode": "reactive", "participant_seed": 4294967296}', "participant_seed"),
+    (b'{"mode": "reactive", "slots": [' + b", ".join([b"[1, 1]"] * 201) + b"]}", "slots"),
+])
+def test_out_of_range_numbers_and_oversized_bodies_get_422_never_a_500(client, store, workcell, body, fragment):
+    r = client.post("/trials", content=body, headers={**AUTH, "content-type": "application/json"})
+    assert r.status_code == 422, r.text
+    assert fragment in r.text and r.json()["detail"]
+    assert store.trials() == [] and workcell.calls == []
+
+
+@pytest.mark.parametrize("trial_id", [0, 2**63, 2**64 + 5])
+def test_ids_no_trial_can_have_get_404(client, trial_id):
+    assert client.get(f"/trials/{trial_id}").status_code == 404
+    assert client.post(f"/trials/{trial_id}/abort", headers=AUTH).status_code == 404
+    assert client.get(f"/metrics?trial={max(trial_id, 2**63)}").status_code == 422

@@ -42,6 +42,9 @@ def _scalar(hint):
         return st.booleans()
     if hint is str:
         return small_text
+    if origin is dict and typing.get_args(hint):  # a typed map: its own keys and values
+        key, val = typing.get_args(hint)
+        return st.dictionaries(_scalar(key), _scalar(val), max_size=3)
     if hint is dict or origin is dict:
         return json_like
     if origin is list:
@@ -244,3 +247,15 @@ def test_the_user_facing_schema_reference_is_up_to_date():
     from tools.docs import main
 
     assert main(["--check"]) == 0, "run: python -m tools.docs"
+
+
+def test_a_heartbeat_with_nested_counters_is_refused_not_a_recursion():
+    nested: dict = {"n": 1}
+    for _ in range(1020):
+        nested = {"n": nested}
+    payload = msgpack.packb({"v": 1, "t": 0.0, "service": "planner", "seq": 1, "wall": 1.0, "counters": nested})
+    with pytest.raises(SchemaError):
+        msgs.Heartbeat.decode(payload)
+    ok = msgs.Heartbeat.decode(msgpack.packb({"v": 1, "t": 0.0, "service": "planner", "seq": 1, "wall": 1.0,
+                                              "counters": {"received": 3, "dropped": 0}}))
+    assert ok.counters == {"received": 3, "dropped": 0}
