@@ -79,8 +79,9 @@ class ControlService(Service):
         self.health = HealthMonitor(bus, on_lost=lambda name: feed("lost", name))
         app = create_app(self.settings, self.store, self.runner, self.health.snapshot)
         cfg = self.settings.control
+        # log_config=None: uvicorn's loggers go through the service's JSON handler like every other
         self.server = uvicorn.Server(uvicorn.Config(app, host=cfg.host, port=cfg.port, log_level="warning",
-                                                    access_log=False, lifespan="off"))
+                                                    access_log=False, lifespan="off", log_config=None))
         self.server_thread = threading.Thread(target=self.server.run, name="http", daemon=True)
         self.server_thread.start()
         self.log.info("HTTP API on http://%s:%d", cfg.host, cfg.port)
