@@ -21,10 +21,11 @@ import threading
 import math
 from typing import Annotated, Any, Callable, Literal
 
-from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request, Response, status
+from fastapi import Depends, FastAPI, Header, HTTPException, Query, Request, Response, Security, status
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from fastapi.security import HTTPBearer
 from pydantic import BaseModel, Field, field_validator
 
 from services.control.metrics import summarize
@@ -61,6 +62,17 @@ class TrialRequest(BaseModel):
         return v
 
 
+class ErrorBody(BaseModel):
+    """The body of every 4xx answer but 422: what was wrong, in words."""
+
+    detail: str
+
+
+def _errors(*codes: int) -> dict[int | str, dict[str, Any]]:
+    what = {401: "missing or wrong API token", 404: "no such trial", 409: "a trial is running, or this one is not"}
+    return {code: {"model": ErrorBody, "description": what[code]} for code in codes}
+
+
 class TrialCreated(BaseModel):
     id: int
     status: str
@@ -86,14 +98,17 @@ def create_app(settings: Settings, store: Store, runner: TrialRunner,
             raise HTTPException(404, f"no trial {trial_id}")
         return trial
 
-    def require_token(authorization: str | None = Header(None)) -> None:
+    def require_token(authorization: str | None = Header(None),
+                      _scheme: Any = Security(HTTPBearer(auto_error=False, description="control.api_token"))) -> None:
+        # the header is compared whole (exactly "Bearer <token>"); HTTPBearer only documents the scheme
         token = settings.control.api_token
         if not token:
             return
         if authorization is None or not secrets.compare_digest(authorization, f"Bearer {token}"):
             raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing or wrong API token (Authorization: Bearer ...)")
 
-    @app.post("/trials", status_code=201, response_model=TrialCreated, dependencies=[Depends(require_token)])
+    @app.post("/trials", status_code=201, response_model=TrialCreated, dependencies=[Depends(require_token)],
+              responses=_errors(401, 409))
     def start_trial(req: TrialRequest) -> TrialCreated:
         slots = req.slots if req.slots is not None else random_slots(grid, req.slot_count, req.seed)
         for k, (i, j) in enumerate(slots):
@@ -115,11 +130,11 @@ def create_app(settings: Settings, store: Store, runner: TrialRunner,
     def list_trials() -> list[dict[str, Any]]:
         return store.trials()
 
-    @app.get("/trials/{trial_id}")
+    @app.get("/trials/{trial_id}", responses=_errors(404))
     def get_trial(trial_id: int) -> dict[str, Any]:
         return stored_trial(trial_id)
 
-    @app.post("/trials/{trial_id}/abort", dependencies=[Depends(require_token)])
+    @app.post("/trials/{trial_id}/abort", dependencies=[Depends(require_token)], responses=_errors(401, 404, 409))
     def abort_trial(trial_id: int) -> dict[str, Any]:
         trial = stored_trial(trial_id)
         if runner.current_trial != trial_id:

@@ -216,3 +216,14 @@ def test_ids_no_trial_can_have_get_404(client, trial_id):
     assert client.get(f"/trials/{trial_id}").status_code == 404
     assert client.post(f"/trials/{trial_id}/abort", headers=AUTH).status_code == 404
     assert client.get(f"/metrics?trial={max(trial_id, 2**63)}").status_code == 422
+
+
+def test_the_openapi_document_describes_the_token_and_every_error_answer(client):
+    doc = client.get("/openapi.json").json()
+    schemes = doc["components"]["securitySchemes"]
+    assert any(s["type"] == "http" and s["scheme"].lower() == "bearer" for s in schemes.values())
+    paths = doc["paths"]
+    assert {"401", "409", "422"} <= set(paths["/trials"]["post"]["responses"])
+    assert {"401", "404", "409", "422"} <= set(paths["/trials/{trial_id}/abort"]["post"]["responses"])
+    assert {"404", "422"} <= set(paths["/trials/{trial_id}"]["get"]["responses"])
+    assert paths["/trials"]["post"]["security"] and "security" not in paths["/trials"]["get"]
