@@ -101,7 +101,8 @@ class Definitive:
         s = self.s
         if not msg.detected:
             if s.active is None or s.active.kind == "predictive":
-                s.object_pos = None
+                # gone before its definitive action runs: nothing is left to pick, nor to plan again
+                s.object_pos, s.definitive_pending = None, False
             s.handled_pos = None
             return False
         pos = np.asarray(msg.pos, float)

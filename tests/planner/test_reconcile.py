@@ -8,7 +8,7 @@ import numpy as np
 from services.planner.motion import sample
 from services.robot_sim import executor
 from shared.workcell import arm
-from shared.contract.messages import RobotState, TrialEvent
+from shared.contract.messages import ObjectDetection, RobotState, TrialEvent
 from tests.planner.conftest import reaching_person
 from tests.planner.test_policy import detection, heatmap, make_manager, trajectories
 
@@ -242,3 +242,15 @@ def test_a_stop_by_request_halts_the_planner_until_the_robot_is_cleared(goals):
     m.on_robot_state(RobotState(t=t + 2.1, q=arm.READY_Q, dq=np.zeros(7)))
     (pred,) = trajectories(m.on_heatmap(heatmap(t + 2.2, (0, 9), 0.9)))
     np.testing.assert_allclose(pred.q[0], arm.READY_Q)
+
+
+def test_a_cube_taken_away_before_its_replanned_definitive_action_starts_cancels_it(goals):
+    m, s = make_manager(goals)
+    (defi,) = trajectories(m.on_detection(detection(s, 1.0, (2, 6))))
+    m.on_trial_event(rejected(1.05, defi))  # dropped: the definitive action waits to be planned again
+    m.on_detection(ObjectDetection(t=1.06, detected=False, event="cleared", pos=np.zeros(3)))
+    for k in range(1, 10):  # the person took the cube back: nothing is left to pick
+        assert trajectories(m.tick(1.06 + 0.05 * k)) == []
+    assert m.active is None and m.object_pos is None
+    (again,) = trajectories(m.on_detection(detection(s, 2.0, (1, 3))))  # a new cube is picked as usual
+    assert again.kind == "definitive" and again.goal_cell == [1, 3]
