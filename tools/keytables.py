@@ -7,15 +7,15 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from shared.contract.registry import SERVICE_NAMES, SERVICES, STREAMS, Stream, prefix_of
+from shared.contract.registry import SERVICE_NAMES, SERVICES, STREAMS, Stream, prefix_of, reads, writes
 
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN = "<!-- keys: generated from shared/contract/registry.py by `python -m tools.docs`; do not edit -->"
 END = "<!-- /keys -->"
 
 
-def _display_key(s: Stream) -> str:
-    return re.sub(r"\{(\w+)\}", r"<\1>", s.key)
+def _display_key(key: str) -> str:
+    return re.sub(r"\{(\w+)\}", r"<\1>", key)
 
 
 def _message(s: Stream, link_prefix: str) -> str:
@@ -31,7 +31,7 @@ def messages_key_table() -> list[str]:
            "|---|---|---|---|---|---|"]
     for s in STREAMS:
         readers = ", ".join(f"`{r}`" if r in ("any", "cli") else r for r in s.readers) or "-"
-        out.append(f"| `{_display_key(s)}` | {_message(s, '')} | {s.writer} | {readers} | {s.kind} | {s.rate or '-'} |")
+        out.append(f"| `{_display_key(s.key)}` | {_message(s, '')} | {s.writer} | {readers} | {s.kind} | {s.rate or '-'} |")
     return out
 
 
@@ -39,16 +39,13 @@ def service_key_table(name: str) -> list[str]:
     """A service's own key table: what it writes (publishes, answers) and reads (subscribes, asks)."""
     link = "../../docs/messages.md"
     rows = []
-    for s in STREAMS:
-        if s.writer in (name, "every service"):
-            key = s.key.replace("{service}", name).replace("{prefix}", prefix_of(name))
-            verb = {"request": "answers", "liveliness": "declares"}.get(s.kind, "writes")
-            rows.append(f"| {verb} | `{_display_key(Stream(s.name, key, None, '', ''))}` | {_message(s, link)} "
-                        f"| {s.writes} |")
-    for s in STREAMS:
-        if name in s.readers:
-            verb = "asks" if s.kind == "request" else "reads"
-            rows.append(f"| {verb} | `{_display_key(s)}` | {_message(s, link)} | {s.readers[name]} |")
+    for s in writes(name):
+        key = s.key.replace("{service}", name).replace("{prefix}", prefix_of(name))
+        verb = {"request": "answers", "liveliness": "declares"}.get(s.kind, "writes")
+        rows.append(f"| {verb} | `{_display_key(key)}` | {_message(s, link)} | {s.writes} |")
+    for s in reads(name):
+        verb = "asks" if s.kind == "request" else "reads"
+        rows.append(f"| {verb} | `{_display_key(s.key)}` | {_message(s, link)} | {s.readers[name]} |")
     return [BEGIN, "", "| direction | key (under `handover/<workcell>/`) | message | use |", "|---|---|---|---|",
             *rows, "", END]
 

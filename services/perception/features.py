@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.workcell.geometry import x_axis
 from shared.runtime.config import Settings
 from services.perception.config import PerceptionConfig
 from shared.contract.features import FEATURE_SIZE, GROUP_SLICE, GROUPS, LAYOUT_VERSION, VELOCITY_SLICE
@@ -40,11 +39,6 @@ class Keypoints:
     placement_id: int | None = None
     frame: int = 0
     extra: dict = field(default_factory=dict)
-
-
-def head_normal_from_quat(q: np.ndarray) -> np.ndarray:
-    """The head normal: the +x axis of the head frame given as a w x y z quaternion."""
-    return x_axis(q)
 
 
 def tilt_down(normal: np.ndarray, tilt_deg: float, up: np.ndarray = TABLE_NORMAL) -> np.ndarray | None:

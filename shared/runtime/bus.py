@@ -100,6 +100,21 @@ class Counters:
             return dict(self._c)
 
 
+def put_dropping_oldest(q: queue.Queue, item: object, counters: Counters, counter: str) -> None:
+    """Put ``item`` into a bounded queue without blocking; when it is full the oldest item goes
+    (counted in ``counter``), so a consumer that falls behind sees the newest."""
+    while True:
+        try:
+            q.put_nowait(item)
+            return
+        except queue.Full:
+            try:
+                q.get_nowait()
+                counters.inc(counter)
+            except queue.Empty:
+                pass
+
+
 class Latest(Generic[M]):
     """Holds the newest decoded message of a stream (thread-safe), for "latest state" inputs."""
 
@@ -293,19 +308,7 @@ class Bus:
         """Valid messages on ``key`` go into a queue; when it is full the oldest is discarded."""
         q: queue.Queue[M] = queue.Queue(maxsize=maxsize)
 
-        def put(msg: M) -> None:
-            while True:
-                try:
-                    q.put_nowait(msg)
-                    return
-                except queue.Full:
-                    try:
-                        q.get_nowait()
-                        self.counters.inc("queue_overflow")
-                    except queue.Empty:
-                        pass
-
-        self.subscribe(key, msg_type, put)
+        self.subscribe(key, msg_type, lambda msg: put_dropping_oldest(q, msg, self.counters, "queue_overflow"))
         return q
 
     # ---- request / reply ----------------------------------------------------------------------

@@ -25,7 +25,7 @@ import threading
 import time
 from typing import Any, Callable, Sequence
 
-from shared.runtime.bus import Bus, Counters
+from shared.runtime.bus import Bus, Counters, put_dropping_oldest
 from shared.runtime.config import Settings, load_settings
 from shared.contract.keys import Keys
 from shared.contract.messages import Heartbeat, Reply, StatusRequest
@@ -71,16 +71,7 @@ class Inbox:
         self._counters, self._log = counters, log
 
     def put(self, handler: Callable[[Any], None], msg: Any) -> None:
-        while True:
-            try:
-                self._q.put_nowait((handler, msg))
-                return
-            except queue.Full:
-                try:
-                    self._q.get_nowait()
-                    self._counters.inc("inbox_overflow")
-                except queue.Empty:
-                    pass
+        put_dropping_oldest(self._q, (handler, msg), self._counters, "inbox_overflow")
 
     def drain(self, stop: threading.Event, poll_s: float = 0.1) -> None:
         """Handle messages until ``stop``; a handler that raises is logged and counted, never fatal."""

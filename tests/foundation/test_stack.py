@@ -11,7 +11,7 @@ import msgpack
 import pytest
 
 from shared.contract.keys import Keys
-from shared.contract.registry import SERVICE_NAMES
+from shared.contract.registry import SERVICE_NAMES, reads, writes
 from shared.runtime.bus import Bus
 from tools.stack import PROGRAMS
 
@@ -83,10 +83,10 @@ def test_every_service_reads_and_writes_only_the_keys_the_registry_gives_it(stac
             assert declared["reads"] and declared["writes"], name
             for key in declared["reads"]:
                 s = keys.stream_of(key)
-                assert s is not None and name in s.readers, f"{name} reads {key}, not in its registry entry"
+                assert s in reads(name), f"{name} reads {key}, not in its registry entry"
             for key in declared["writes"]:
                 s = keys.stream_of(key)
-                assert s is not None and s.writer in (name, "every service"), f"{name} writes {key}"
+                assert s in writes(name), f"{name} writes {key}, not in its registry entry"
 
 
 def test_a_service_killed_with_sigkill_is_restarted_and_seen_alive_again(stack):

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from services.perception.features import TABLE_NORMAL, FeatureExtractor, Keypoints, gaze_table_intersection, head_normal_from_quat, tilt_down
+from services.perception.features import TABLE_NORMAL, FeatureExtractor, Keypoints, gaze_table_intersection, tilt_down
+from shared.workcell.geometry import x_axis
 from shared.contract.features import FEATURE_INDEX, FEATURE_NAMES, FEATURE_SIZE, GROUP_SLICE, LAYOUT_VERSION, VELOCITY_SLICE
 from shared.runtime.config import Settings
 from services.perception.config import PerceptionConfig
@@ -48,13 +49,13 @@ def test_the_tilt_equals_the_papers_rotation_about_the_head_y_axis_for_an_unroll
     for yaw, pitch in [(180, 0), (150, 10), (210, -20), (170, 35)]:
         rot = Rotation.from_euler("ZY", [yaw, pitch], degrees=True)  # no roll: the head y stays level
         g_paper = (rot * Rotation.from_euler("y", 30, degrees=True)).as_matrix()[:, 0]
-        n = head_normal_from_quat(rot.as_quat(scalar_first=True))
+        n = x_axis(rot.as_quat(scalar_first=True))
         np.testing.assert_allclose(tilt_down(n, 30.0), g_paper, atol=1e-12)
 
 
 def test_the_head_normal_is_the_x_axis_of_the_head_quaternion():
     q = Rotation.from_euler("z", 180, degrees=True).as_quat(scalar_first=True)  # facing -x
-    np.testing.assert_allclose(head_normal_from_quat(q), [-1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(x_axis(q), [-1, 0, 0], atol=1e-12)
 
 
 def test_a_gaze_parallel_to_the_table_gives_an_invalid_psi_not_a_division_by_zero():

@@ -4,7 +4,7 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from services.perception.features import head_normal_from_quat
+from shared.workcell.geometry import x_axis
 from services.perception.sensing import SensingModel
 from services.perception.config import SensingConfig
 from shared.contract.messages import HumanSkeleton
@@ -85,4 +85,4 @@ def test_the_noisy_head_normal_stays_a_unit_vector():
     assert len(kept) >= 190
     for kp in kept:
         assert abs(np.linalg.norm(kp.head_normal) - 1) < 1e-9
-    np.testing.assert_allclose(head_normal_from_quat(FACING_MINUS_X), [-1, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(x_axis(FACING_MINUS_X), [-1, 0, 0], atol=1e-12)

@@ -10,7 +10,7 @@ import pytest
 
 from services.perception.camera import FACE_MARKER_RADIUS, FACE_MODEL, MarkerKeypointDetector
 from services.perception.detection import ObjectDetector
-from services.perception.features import head_normal_from_quat
+from shared.workcell.geometry import x_axis
 from services.robot_sim.sim import Simulator
 from shared.runtime.config import Settings
 from studies.placements import cube_top_visible_frac, placement_problems, whole_placement
@@ -85,7 +85,7 @@ def test_camera_mode_keypoints_over_a_whole_placement_are_within_1p5_cm_and_the_
             if got is None and seen[name] >= 0.6 * full:
                 missed.append((round(sim.t, 3), name, seen[name], round(full, 1)))
         if kp.head_normal is not None:
-            normal_err.append(_angle_deg(kp.head_normal, head_normal_from_quat(truth.head_quat)))
+            normal_err.append(_angle_deg(kp.head_normal, x_axis(truth.head_quat)))
         elif all(seen[n] > 0 for n in FACE_MODEL):
             missed.append((round(sim.t, 3), "head", min(seen[n] for n in FACE_MODEL)))
     for name, errs in errors.items():
