@@ -51,7 +51,8 @@ def test_every_stream_has_one_message_a_writer_and_known_readers():
 def test_each_service_readme_lists_exactly_what_it_reads_and_writes():
     for name in SERVICE_NAMES:
         table = "\n".join(keytables.service_key_table(name))
-        rows = [line for line in table.splitlines() if line.split(" ")[:2] in (["|", v] for v in ("reads", "writes", "asks", "answers", "declares"))]
+        verbs = ("| reads ", "| writes ", "| asks ", "| answers ", "| declares ")
+        rows = [line for line in table.splitlines() if line.startswith(verbs)]
         assert len(rows) == len(reads(name)) + len(writes(name)), name
         assert (keytables.ROOT / "services" / name / "README.md").read_text().count(keytables.BEGIN) == 1
 
