@@ -6,7 +6,9 @@ validated: the project's codec turns the payload into a `Features` with its NumP
 nothing is checked - the floor under any typed helper built on msgpack and NumPy. Helper: a
 `Features` message decoded and validated by `Bus.subscribe`, re-encoded by `Publisher.put`, and decoded
 again on return. All run in the same session pair, interleaved in rounds, so their ratios are fair on
-a noisy machine. Also: decoded messages per second in one process. Floor: the helper's p50 at most
+a noisy machine. Also: decoded messages per second in one process, and each path's compute per
+hop in a warm loop (decode + re-encode, what the echo does), which shows how much of a round trip's
+difference is the code itself and how much is the cost of waking cold code on a quiet machine. Floor: the helper's p50 at most
 1.45 x raw's at both sizes, in the same run; the line that says so gives the load average too.
 
     python -m bench.bus [--rounds 2000]
@@ -142,6 +144,22 @@ def decode_rate(seconds: float = 1.0) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def warm_compute_us(k: int, n: int = 3000) -> dict[str, float]:
+    """Microseconds per echo hop (decode, then encode again) of each path, in a warm loop."""
+    msg = features(k)
+    payload = msg.encode()
+    paths = {"raw_msgpack": lambda: msgpack.packb(msgpack.unpackb(payload)),
+             "typed_unvalidated": lambda: encode_unvalidated(typed_unvalidated(payload)),
+             "helper": lambda: Features.decode(payload).encode()}
+    out = {}
+    for name, hop in paths.items():
+        t0 = time.perf_counter()
+        for _ in range(n):
+            hop()
+        out[name] = (time.perf_counter() - t0) / n * 1e6
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=2000)
@@ -162,6 +180,12 @@ def main() -> None:
                                                              "helper_over_raw_msgpack_p50"))])
     print_table(["message", "bytes", "raw bytes p50/p99 ms", "raw+msgpack p50/p99 ms", "typed, unvalidated p50/p99 ms",
                  "helper p50/p99 ms", "typed vs raw", "helper vs raw", "helper vs raw+msgpack"], rows)
+    warm = {label: warm_compute_us(k) for label, k in SIZES.items()}
+    print_table(["message", "raw+msgpack hop us", "typed, unvalidated hop us", "helper hop us",
+                 "helper round trip - raw, us"],
+                [[label, *(f"{w[k]:.1f}" for k in ("raw_msgpack", "typed_unvalidated", "helper")),
+                  f"{(results[label]['helper_ms']['p50'] - results[label]['raw_ms']['p50']) * 1e3:.0f}"]
+                 for label, w in warm.items()])
     rate = decode_rate()
     print(f"decoded Features messages per second (one process): {rate:,.0f}")
     load = os.getloadavg()
@@ -169,7 +193,7 @@ def main() -> None:
     print(f"floor: the helper adds at most {(FLOOR - 1) * 100:.0f}% to raw p50 at every size: "
           + ", ".join(f"{label} {(r['helper_over_raw_p50'] - 1) * 100:+.0f}%" for label, r in results.items())
           + f" -> {'met' if met else 'NOT met'} (load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f})")
-    write_results("bus", {"rounds": args.rounds, "round_trip": results, "decoded_per_s": rate, "load_average": load,
+    write_results("bus", {"rounds": args.rounds, "round_trip": results, "decoded_per_s": rate, "warm_hop_us": warm, "load_average": load,
                           "floor": {"helper_over_raw_p50_max": FLOOR, "met": met}})
 
 
