@@ -1,15 +1,19 @@
 """The intent core: feature frames in, heatmaps out, one per frame (no zenoh).
 
-`IntentPredictor.step(features)` normalises the frame with the checkpoint's statistics, advances the
-model by one frame keeping its hidden state, pushes the raw map into the weighted history and returns
-a `Heatmap` stamped with the input's ``t``. The hidden state and the history are reset when a new
-placement starts (``Features.placement_id`` changes), after a gap longer than
-``intent.gap_reset_s`` in sim time, when sim time goes backwards (a simulator reset), and while the
-person rests: once 90 % of the valid palm positions of the last ``intent.rest_window_s`` lie within
-``intent.rest_radius_m`` of their median. The model was trained on sequences that begin with under a
-second of rest before the reach; without this, a long rest between placements drives the hidden state
-where it was never trained and the map grows confident about nothing (in any source, camera mode
-included, since it needs only the palm).
+`IntentPredictor.step(features)` rewrites the frame relative to the person's calibrated posture
+(`BodyFrame`, body.py, when the checkpoint was trained so), normalises it with the checkpoint's
+statistics, advances the model by one frame keeping its hidden state, pushes the raw map into the
+weighted history and returns a `Heatmap` stamped with the input's ``t``.
+
+Nothing tells intent where a placement begins (a camera does not know); the hidden state and the
+history are reset from what the frames show: while the person rests (once 90 % of the valid palm
+positions of the last ``intent.rest_window_s`` lie within ``intent.rest_radius_m`` of their
+median), after a gap longer than ``intent.gap_reset_s`` in sim time, and when sim time goes
+backwards (a simulator reset; the body calibration is dropped too). Each reset begins a new
+*episode* (``Heatmap.episode``, counted from 1): the planner treats the heatmaps of one episode as
+one placement. The model is trained on sequences that begin anywhere in a rest and on rests alone
+(studies/intent/train.py), so a rest that does not look like one (a hovering, fidgeting hand) is
+read as a rest too.
 A frame that cannot be used (wrong feature size or layout) is skipped and counted, never a crash.
 """
 from __future__ import annotations
@@ -21,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from services.intent.body import BodyFrame
 from services.intent.checkpoint import Checkpoint, find_checkpoint
 from services.intent.labels import WeightedPrediction
 from shared.contract.features import FEATURE_INDEX
@@ -54,7 +59,8 @@ class IntentPredictor:
         self.gap_reset_s = settings.intent.gap_reset_s
         self.history = WeightedPrediction(settings.intent.history, settings.intent.decay)
         self.state: torch.Tensor | None = None
-        self.placement_id: int | None = None
+        self.body = BodyFrame(**checkpoint.body) if checkpoint.body else None
+        self.episode = 0
         self.last_t: float | None = None
         self.frames = 0  # frames since the last reset
         self.resets = 0
@@ -71,6 +77,7 @@ class IntentPredictor:
         self.history.reset()
         self.frames = 0
         self.resets += 1
+        self.episode += 1
         self._palm.clear()
 
     def _resting(self, msg: Features) -> bool:
@@ -100,20 +107,21 @@ class IntentPredictor:
         if msg.layout != self.ckpt.layout:
             self._skip(f"feature layout {msg.layout}, the model was trained on layout {self.ckpt.layout}")
             return None
-        new_placement = msg.placement_id != self.placement_id
-        gap = self.last_t is not None and (msg.t - self.last_t > self.gap_reset_s or msg.t < self.last_t)
-        if new_placement or gap or self.last_t is None:
+        went_back = self.last_t is not None and msg.t < self.last_t
+        if went_back and self.body is not None:
+            self.body.reset()
+        if self.last_t is None or went_back or msg.t - self.last_t > self.gap_reset_s:
             self.reset()
         elif self._resting(msg):
             self.reset()
             self.rest_resets += 1
-        self.placement_id = msg.placement_id
         self.last_t = msg.t
-        x = torch.from_numpy(self.norm.transform(msg.f, msg.valid))[None]
+        f, valid = self.body.step(msg.t, msg.f, msg.valid) if self.body is not None else (msg.f, msg.valid)
+        x = torch.from_numpy(self.norm.transform(f, valid))[None]
         with torch.inference_mode():
             p, self.state = self.model.step(x, self.state)
         p = p[0].numpy().astype(np.float32)
         p_bar, p_hat, cell = self.history.push(p)
         self.frames += 1
         return Heatmap(t=msg.t, p=p, p_bar=p_bar.astype(np.float32), p_hat=float(np.clip(p_hat, 0.0, 1.0)),
-                       cell=[cell[0], cell[1]], placement_id=msg.placement_id)
+                       cell=[cell[0], cell[1]])

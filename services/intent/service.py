@@ -52,5 +52,5 @@ class IntentService(Service):
         if p is None:
             return {"checkpoint": None, "note": "loading the model"}
         return {"checkpoint": p.checkpoint_path, "arch": p.ckpt.arch, "grid": list(p.ckpt.shape),
-                "placement_id": p.placement_id, "frames_in_placement": p.frames, "resets": p.resets, "rest_resets": p.rest_resets,
+                "episode": p.episode, "frames_in_episode": p.frames, "resets": p.resets, "rest_resets": p.rest_resets,
                 "skipped": p.skipped, "last_latency_ms": round(self.last_latency_ms, 3)}

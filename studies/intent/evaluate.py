@@ -1,272 +1,333 @@
-"""Evaluation of intent models on test participants, and the ablation table.
+"""Evaluation of an intent checkpoint through the live predictor path, one population family at a time.
 
-Metrics, per trajectory at 25/50/75/100% of the reach (frame t0 + round(q (arrive - t0)), where t0
-is the frame at which the hand starts moving and ``arrive`` the frame at which the cube touches the
-table) and at the release frame (the hand lets go, after a short dwell on the table): the euclidean distance in cells between the argmax cell and the true cell, top-1
-accuracy (argmax == true cell) and the rate within the planner's tolerance (|di| <= tol_x cells and
-|dj| <= tol_y cells). Reported for the raw map p and the weighted map p_bar.
+Every session of a set (studies/intent/sessions.py) is fed frame by frame to a fresh
+`IntentPredictor`, the service's own core with its resets and its body calibration, exactly as the
+service would receive the frames; nothing of the truth reaches it. From its heatmaps, per placement
+(t0: the hand starts moving, arrive: the cube touches the table):
 
-Command::
+- the error of the argmax cell of ``p_bar`` (what the planner reads) at 25/50/75/100 % of the reach
+  and at the release, in cells (euclidean), and whether it is within the planner's tolerance
+  (|di| <= 1, |dj| <= 2 cells);
+- the first trigger: the first frame, from the placement's request (when the simulated person is
+  asked; a rest before it is counted below) to the release, whose trigger score passes gamma, as a fraction of the reach
+  ((t - t0) / (arrive - t0): negative before the hand moves, none if it never passes), and whether
+  its argmax cell is within tolerance;
+- false triggers: the share of rest frames (outside every placement's request..done) whose score
+  passes gamma, and the rest-only sessions (30 s of each rest style) with any frame that passes.
 
-    python -m studies.intent.evaluate --checkpoint services/intent/checkpoints/default.pt \\
-        --data var/intent/large.npz --ablations --doc docs/intent-evaluation.md
+Trigger rules (a score per frame, compared with gamma): ``paper`` is the paper's p_hat = max p_bar;
+``concentrated`` multiplies p_hat by the share of p_bar's mass inside the tolerance box around its
+argmax (a spread-out map is not a confident one).
 
-``--ablations`` trains, with the checkpoint's own training configuration and data split, the
-gesture-only, gaze-only and causal-transformer variants and evaluates them on the same test
-participants.
+    python -m studies.intent.evaluate --doc docs/intent-evaluation.md [--json FILE]
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
-import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from services.intent.checkpoint import Checkpoint
-from studies.intent.data import PlacementSet
-from services.intent.model import FeatureNormalizer
+from services.intent.body import mirror_frames
+from services.intent.checkpoint import DEFAULT_CHECKPOINT, Checkpoint
+from services.intent.predictor import IntentPredictor
+from shared.contract.messages import Features
+from shared.runtime.config import Settings
+from studies.intent.sessions import CORE, HELD_OUT, SessionSet, load_or_generate
 
 POINTS = (0.25, 0.5, 0.75, 1.0)
 POINT_NAMES = ("25%", "50%", "75%", "100%", "release")
+RULES = ("paper", "concentrated")
+TOL = (1, 2)
 
 
-def predict_maps(model: torch.nn.Module, norm: FeatureNormalizer, ds: PlacementSet,
-                 batch: int = 64) -> list[np.ndarray]:
-    """Whole-sequence inference: one float32[T, n, m] array of raw maps per trajectory."""
-    model.eval()
-    out: list[np.ndarray] = []
-    lengths = ds.lengths
-    for start in range(0, len(ds), batch):
-        idx = range(start, min(len(ds), start + batch))
-        L = int(max(lengths[p] for p in idx))
-        x = np.zeros((len(idx), L, norm.input_size), np.float32)
-        for r, p in enumerate(idx):
-            sl = ds.frames(p)
-            x[r, : lengths[p]] = norm.transform(ds.f[sl], ds.valid[sl])
-        with torch.inference_mode():
-            maps, _ = model(torch.from_numpy(x))
-        out.extend(maps[r, : lengths[p]].numpy() for r, p in enumerate(idx))
-    return out
+@dataclass
+class LiveRun:
+    """One session through the predictor: per frame, the argmax cell of p_bar and each rule's score."""
+
+    t: np.ndarray  # float64[T]
+    cell: np.ndarray  # int64[T, 2]
+    score: dict[str, np.ndarray]  # rule -> float64[T]
 
 
-def weighted_maps(maps: np.ndarray, history: int, decay: float) -> np.ndarray:
-    """p_bar for every frame of one trajectory (the history starts empty at frame 0)."""
-    T = len(maps)
-    w = (1.0 - decay) ** np.arange(history)
-    out = np.zeros_like(maps, dtype=np.float64)
-    for i in range(history):
-        out[i:] += w[i] * maps[: T - i]
-    return (out / history).astype(np.float32)
+def concentration(p_bar: np.ndarray, cell: tuple[int, int], tol: tuple[int, int] = TOL) -> float:
+    """The share of p_bar's mass inside the tolerance box around ``cell``."""
+    i, j = cell
+    box = p_bar[max(0, i - tol[0]): i + tol[0] + 1, max(0, j - tol[1]): j + tol[1] + 1].sum()
+    return float(box / max(float(p_bar.sum()), 1e-9))
 
 
-def point_indices(T: int, t0: int, arrive: int, release: int) -> list[int]:
-    """Frame indices of the evaluation points of one trajectory of T frames."""
-    idx = [t0 + int(round(q * (arrive - t0))) for q in POINTS] + [release]
-    return [int(min(max(k, 0), T - 1)) for k in idx]
+def run_session(predictor: IntentPredictor, t: np.ndarray, f: np.ndarray, valid: np.ndarray, layout: int) -> LiveRun:
+    cells, paper, conc = [], [], []
+    for tk, fk, vk in zip(t, f, valid):
+        hm = predictor.step(Features(t=float(tk), f=fk, valid=vk, layout=layout))
+        cells.append(hm.cell)
+        paper.append(hm.p_hat)
+        conc.append(hm.p_hat * concentration(hm.p_bar, tuple(hm.cell)))
+    return LiveRun(np.asarray(t), np.array(cells, np.int64).reshape(-1, 2),
+                   {"paper": np.array(paper), "concentrated": np.array(conc)})
 
 
-def argmax_cells(maps: np.ndarray) -> np.ndarray:
-    """int[T, 2] argmax cell of each map."""
-    T, n, m = maps.shape
-    flat = maps.reshape(T, -1).argmax(1)
-    return np.stack([flat // m, flat % m], 1)
+def run_live(ckpt: Checkpoint, ds: SessionSet, settings: Settings | None = None, mirrored: bool = False) -> list[LiveRun]:
+    """Every session of ``ds`` through a fresh predictor (``mirrored``: its frames mirrored first)."""
+    settings = settings or Settings(grid={k: ckpt.grid[k] for k in ("n", "m", "cell", "x0", "y_center", "table_z")
+                                          if k in ckpt.grid})
+    runs = []
+    for s in range(len(ds)):
+        sl = ds.frames(s)
+        f = mirror_frames(ds.f[sl], float(ds.grid["y_center"])) if mirrored else ds.f[sl]
+        runs.append(run_session(IntentPredictor(settings, ckpt), ds.t[sl], f, ds.valid[sl], int(ckpt.layout)))
+    return runs
 
 
-def score(maps: list[np.ndarray], ds: PlacementSet, tol_x: int = 1, tol_y: int = 2) -> dict[str, Any]:
-    """Metrics at each evaluation point over the trajectories of ``ds``."""
-    errs = np.zeros((len(ds), len(POINT_NAMES)))
-    top1 = np.zeros_like(errs, dtype=bool)
-    tol = np.zeros_like(errs, dtype=bool)
-    for p, mp in enumerate(maps):
-        cells = argmax_cells(mp)[point_indices(len(mp), int(ds.t0[p]), int(ds.arrive[p]), int(ds.release[p]))]
-        d = np.abs(cells - ds.cell[p][None])
-        errs[p] = np.hypot(d[:, 0], d[:, 1])
-        top1[p] = (d == 0).all(1)
-        tol[p] = (d[:, 0] <= tol_x) & (d[:, 1] <= tol_y)
-    out: dict[str, Any] = {"n_trajectories": len(ds), "n_participants": int(len(np.unique(ds.participant)))}
+def true_cells(ds: SessionSet, mirrored: bool = False) -> np.ndarray:
+    m = ds.shape[1]
+    return np.stack([ds.cell[:, 0], m - 1 - ds.cell[:, 1]], 1) if mirrored else ds.cell
+
+
+def _within(d: np.ndarray) -> np.ndarray:
+    return (np.abs(d[..., 0]) <= TOL[0]) & (np.abs(d[..., 1]) <= TOL[1])
+
+
+def score(runs: list[LiveRun], ds: SessionSet, gamma: float, rule: str = "paper", mirrored: bool = False) -> dict[str, Any]:
+    """The metrics of the module docstring over every placement and rest frame of ``ds``."""
+    cells = true_cells(ds, mirrored)
+    errs, tols, trig, trig_ok = [], [], [], []
+    rest_frames = rest_hits = 0
+    for s, run in enumerate(runs):
+        t, sc = run.t, run.score[rule]
+        rest = np.ones(len(t), bool)
+        for p in ds.placements(s):
+            request, start, arrive, release, done = ds.times[p]
+            rest &= ~((t >= request) & (t <= done))
+            at = [start + q * (arrive - start) for q in POINTS] + [release]
+            idx = np.minimum(np.searchsorted(t, at), len(t) - 1)
+            d = run.cell[idx] - cells[p]
+            errs.append(np.hypot(d[:, 0], d[:, 1]))
+            tols.append(_within(d))
+            window = np.flatnonzero((t >= request) & (t <= release) & (sc > gamma))
+            if len(window):
+                k = window[0]
+                trig.append((t[k] - start) / (arrive - start))
+                trig_ok.append(bool(_within(run.cell[k] - cells[p])))
+            else:
+                trig.append(np.inf)
+        rest_frames += int(rest.sum())
+        rest_hits += int((rest & (sc > gamma)).sum())
+    errs, tols, trig = np.array(errs), np.array(tols), np.array(trig)
+    out: dict[str, Any] = {"placements": len(errs), "sessions": len(runs), "rest_frames": rest_frames}
     for k, name in enumerate(POINT_NAMES):
-        out[name] = {"mean_err_cells": float(errs[:, k].mean()) if len(ds) else float("nan"),
-                     "median_err_cells": float(np.median(errs[:, k])) if len(ds) else float("nan"),
-                     "top1": float(top1[:, k].mean()) if len(ds) else float("nan"),
-                     "within_tol": float(tol[:, k].mean()) if len(ds) else float("nan")}
+        out[name] = {"mean_err_cells": float(errs[:, k].mean()), "within_tol": float(tols[:, k].mean())}
+    fired = np.isfinite(trig)
+    out["trigger"] = {"gamma": gamma, "rule": rule, "median_fraction": float(np.median(trig)),
+                      "triggered_before_release": float(fired.mean()),
+                      "within_tol": float(np.mean(trig_ok)) if trig_ok else float("nan"),
+                      "before_hand_moved": float((trig < 0).mean())}
+    out["rest_false_trigger_rate"] = rest_hits / max(rest_frames, 1)
     return out
 
 
-def evaluate_model(model: torch.nn.Module, norm: FeatureNormalizer, ds: PlacementSet, history: int = 10,
-                   decay: float = 0.1, tol_x: int = 1, tol_y: int = 2) -> dict[str, Any]:
-    """{"p": metrics of the raw maps, "p_bar": metrics of the weighted maps}."""
-    maps = predict_maps(model, norm, ds)
-    return {"p": score(maps, ds, tol_x, tol_y),
-            "p_bar": score([weighted_maps(mp, history, decay) for mp in maps], ds, tol_x, tol_y)}
+def rest_triggers(runs: list[LiveRun], gamma: float, rule: str = "paper") -> dict[str, Any]:
+    """Rest-only sessions: how many have any frame whose score passes gamma, and the highest score."""
+    peaks = np.array([float(r.score[rule].max()) for r in runs])
+    return {"sessions": len(runs), "with_trigger": int((peaks > gamma).sum()), "max_score": float(peaks.max()),
+            "frames": int(sum(len(r.t) for r in runs)),
+            "frames_above": int(sum(int((r.score[rule] > gamma).sum()) for r in runs))}
+
+
+def curve(runs: list[LiveRun], ds: SessionSet, gammas: list[float], rule: str) -> list[dict[str, Any]]:
+    """The trade-off of one rule: trigger time, trigger correctness and false triggers at each gamma."""
+    rows = []
+    for g in gammas:
+        sc = score(runs, ds, g, rule)
+        rows.append({**sc["trigger"], "rest_false_trigger_rate": sc["rest_false_trigger_rate"]})
+    return rows
 
 
 # =============================================================================================
 # report
 # =============================================================================================
-def markdown_tables(rows: list[tuple[str, dict[str, Any]]]) -> str:
-    """Three markdown tables (mean euclidean error, top-1, within tolerance), one row per variant."""
-    head = "| model | " + " | ".join(POINT_NAMES) + " |\n|---|" + "---:|" * len(POINT_NAMES) + "\n"
-    parts = []
-    for title, key, fmt in (("Mean euclidean error of the argmax cell (cells; lower is better)", "mean_err_cells", "{:.2f}"),
-                            ("Top-1 cell accuracy", "top1", "{:.0%}"),
-                            ("Within the planner's tolerance (|dx| <= 1 cell, |dy| <= 2 cells)", "within_tol", "{:.0%}")):
-        body = "".join("| " + name + " | " + " | ".join(fmt.format(m[pt][key]) for pt in POINT_NAMES) + " |\n"
-                       for name, m in rows)
-        parts.append(f"**{title}**\n\n{head}{body}")
-    return "\n".join(parts)
+@dataclass
+class Family:
+    """One evaluated part of the population: its sessions and their runs."""
+
+    name: str
+    ds: SessionSet
+    runs: list[LiveRun]
+    mirrored: bool = False
 
 
-def _repo_path(path: Path) -> str:
-    root = Path(__file__).resolve().parents[2]
-    try:
-        return str(Path(path).resolve().relative_to(root))
-    except ValueError:
-        return str(path)
+def _fraction(x: float) -> str:
+    return "never" if not np.isfinite(x) else f"{x:.2f}"
 
 
-def _load_data(args: argparse.Namespace, ckpt: Checkpoint) -> PlacementSet:
-    if args.data:
-        return PlacementSet.load(args.data)
-    from studies.intent.dataset import load_or_generate
-    from shared.runtime.config import Settings
+def family_table(families: list[Family], gamma: float, rule: str) -> str:
+    head = ("| family | placements | " + " | ".join(f"error {p}" for p in POINT_NAMES)
+            + " | within tol. 75% | first trigger (median fraction of the reach) | triggers within tol."
+            " | rest frames above gamma |\n|---|---:|" + "---:|" * (len(POINT_NAMES) + 4) + "\n")
+    rows = []
+    for fam in families:
+        sc = score(fam.runs, fam.ds, gamma, rule, fam.mirrored)
+        tr = sc["trigger"]
+        rows.append(f"| {fam.name} | {sc['placements']} | "
+                    + " | ".join(f"{sc[p]['mean_err_cells']:.2f}" for p in POINT_NAMES)
+                    + f" | {sc['75%']['within_tol']:.0%} | {_fraction(tr['median_fraction'])} | {tr['within_tol']:.0%}"
+                    f" | {sc['rest_false_trigger_rate']:.2%} |")
+    return head + "\n".join(rows) + "\n"
 
-    return load_or_generate(ckpt.dataset.get("name", "large"), Settings(grid=ckpt.grid), cache_dir=Path(args.cache),
-                            progress=not args.no_progress)
+
+def targets_table(families: list[Family], gamma: float, rule: str) -> tuple[str, bool]:
+    """Issue 12's floors on each held-out family."""
+    lines = ["| family | error at release <= 0.5 | within tol. at 75% >= 90% | median first trigger <= 0.5 "
+             "| triggers within tol. >= 90% | rest frames above gamma <= 1% |", "|---|:---:|:---:|:---:|:---:|:---:|"]
+    all_met = True
+    for fam in families:
+        sc = score(fam.runs, fam.ds, gamma, rule, fam.mirrored)
+        tr = sc["trigger"]
+        checks = [(f"{sc['release']['mean_err_cells']:.2f}", sc["release"]["mean_err_cells"] <= 0.5),
+                  (f"{sc['75%']['within_tol']:.0%}", sc["75%"]["within_tol"] >= 0.9),
+                  (_fraction(tr["median_fraction"]), tr["median_fraction"] <= 0.5),
+                  (f"{tr['within_tol']:.0%}", tr["within_tol"] >= 0.9),
+                  (f"{sc['rest_false_trigger_rate']:.2%}", sc["rest_false_trigger_rate"] <= 0.01)]
+        all_met &= all(ok for _, ok in checks)
+        lines.append(f"| {fam.name} | " + " | ".join(f"{v} {'yes' if ok else 'NO'}" for v, ok in checks) + " |")
+    return "\n".join(lines) + "\n", all_met
 
 
-def main(argv: list[str] | None = None) -> int:
-    from studies.intent import train as train_mod
+def rest_table(rests: dict[str, list[LiveRun]], gamma: float) -> str:
+    lines = ["| rest style | 30 s rests | with a frame above gamma (paper) | frames above | max p_hat "
+             "| with a frame above gamma (concentrated) |", "|---|---:|---:|---:|---:|---:|"]
+    for style, runs in rests.items():
+        a, b = rest_triggers(runs, gamma, "paper"), rest_triggers(runs, gamma, "concentrated")
+        lines.append(f"| {style} | {a['sessions']} | {a['with_trigger']} | {a['frames_above']} of {a['frames']} "
+                     f"| {a['max_score']:.3f} | {b['with_trigger']} |")
+    return "\n".join(lines) + "\n"
 
-    ap = argparse.ArgumentParser(description="evaluate an intent checkpoint on test participants")
-    ap.add_argument("--checkpoint", type=Path, default=None, help="default: the shipped default.pt")
-    ap.add_argument("--data", type=Path, default=None, help="dataset .npz (default: the checkpoint's dataset)")
-    ap.add_argument("--cache", default="var/intent", help="where generated datasets are cached")
-    ap.add_argument("--split", choices=("test", "val", "train"), default="test")
-    ap.add_argument("--ablations", action="store_true", help="also train and evaluate the ablations")
-    ap.add_argument("--extra", action="append", default=[], metavar="FILE=LABEL",
-                    help="also evaluate another checkpoint on the same test trajectories (repeatable)")
-    ap.add_argument("--doc", type=Path, default=None, help="write the markdown report here")
-    ap.add_argument("--json", type=Path, default=None, help="write the metrics as JSON here")
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--no-progress", action="store_true")
-    args = ap.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    from services.intent.checkpoint import DEFAULT_CHECKPOINT
-    ckpt = Checkpoint.load(args.checkpoint or DEFAULT_CHECKPOINT)
-    ds = _load_data(args, ckpt)
-    split_seed = int(ckpt.train.get("split_seed", 0))
-    parts = dict(zip(("train", "val", "test"), ds.split_by_participant(split_seed)))
-    test = ds.subset(parts[args.split])
-    h, eps = int(ckpt.train.get("history", 10)), float(ckpt.train.get("decay", 0.1))
-    res = evaluate_model(ckpt.build(), ckpt.normalizer, test, h, eps)
-    rows = [(f"{ckpt.arch.upper()}, all features (this checkpoint)", res["p"]), ("same, weighted p_bar", res["p_bar"])]
-    results: dict[str, Any] = {"checkpoint": _repo_path(args.checkpoint or DEFAULT_CHECKPOINT),
-                               "split": args.split, "main": res}
-    for item in args.extra:
-        path, _, label = item.partition("=")
-        other = Checkpoint.load(path)
-        r = evaluate_model(other.build(), other.normalizer, test, h, eps)
-        r["label"] = label or path
-        r["dataset"] = other.dataset
-        results[f"extra:{label or path}"] = r
-        rows.append((label or path, r["p"]))
-    if args.ablations:
-        base = train_mod.TrainConfig(**{k: v for k, v in ckpt.train.items() if k in train_mod.TrainConfig.__dataclass_fields__})
-        for name, label, over in (("gesture", "GRU, gesture-only features", {"features": "gesture"}),
-                                  ("gaze", "GRU, gaze-only features", {"features": "gaze"}),
-                                  ("transformer", "causal transformer, all features", {"arch": "transformer"})):
-            cfg = train_mod.TrainConfig(**{**base.__dict__, **over})
-            t0 = time.perf_counter()
-            ab, hist = train_mod.train_on(ds, cfg, progress=not args.no_progress)
-            r = evaluate_model(ab.build(), ab.normalizer, test, h, eps)
-            r["train_s"] = time.perf_counter() - t0
-            r["epochs"] = len(hist["val"])
-            r["label"] = label
-            results[name] = r
-            rows.append((label, r["p"]))
-    table = markdown_tables(rows)
-    print(table)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(results, indent=1))
-    if args.doc:
-        write_doc(args.doc, ckpt, ds, test, table, results)
-    return 0
+
+def curve_table(families: list[Family], gammas: list[float], rule: str) -> str:
+    ds = SessionSet.concat([f.ds for f in families if not f.mirrored])
+    runs = [r for f in families if not f.mirrored for r in f.runs]
+    lines = ["| gamma | first trigger, median fraction | triggered before the release | triggers within tol. "
+             "| before the hand moved | rest frames above gamma |", "|---:|---:|---:|---:|---:|---:|"]
+    for row in curve(runs, ds, gammas, rule):
+        lines.append(f"| {row['gamma']:.2f} | {_fraction(row['median_fraction'])} | {row['triggered_before_release']:.0%} "
+                     f"| {row['within_tol']:.0%} | {row['before_hand_moved']:.0%} | {row['rest_false_trigger_rate']:.2%} |")
+    return "\n".join(lines) + "\n"
+
+
+def evaluate(ckpt: Checkpoint, settings: Settings, cache: Path, progress: bool = True
+             ) -> tuple[list[Family], dict[str, list[LiveRun]]]:
+    """Runs of the core test set, its mirror image, every held-out family and every 30 s rest style."""
+    from studies.intent.sessions import REST_STYLES
+
+    core = load_or_generate("test", settings, cache, progress)
+    families = [Family("core (unseen participants)", core, run_live(ckpt, core, settings)),
+                Family("core, mirrored (left-handed copies)", core, run_live(ckpt, core, settings, mirrored=True), True)]
+    for name in HELD_OUT:
+        ds = load_or_generate(f"test:{name}", settings, cache, progress)
+        families.append(Family(f"held out: {name}", ds, run_live(ckpt, ds, settings)))
+    rests = {style: run_live(ckpt, load_or_generate(f"rest:{style}", settings, cache, progress), settings)
+             for style in REST_STYLES}
+    return families, rests
+
+
+def write_doc(path: Path, ckpt: Checkpoint, ckpt_name: str, families: list[Family], rests: dict[str, list[LiveRun]],
+              gamma: float) -> bool:
+    held_out = [f for f in families if f.name.startswith("held out")]
+    targets, met = targets_table(held_out, gamma, "paper")
+    tr, info = ckpt.train, ckpt.dataset
+    gammas = [round(g, 2) for g in np.arange(0.1, 0.71, 0.05)]
+    lines = [
+        "# Intent model: evaluation on people it has never seen",
+        "",
+        "Written by `python -m studies.intent.evaluate --doc docs/intent-evaluation.md`; do not edit by hand.",
+        "Every figure comes from the live predictor path: each session's feature frames go one by one "
+        "through the service's own `IntentPredictor` (its resets and body calibration included), "
+        "as the service receives them; no truth reaches it.",
+        "",
+        f"- checkpoint: `{ckpt_name}` ({ckpt.arch}, hidden {ckpt.model_kwargs.get('hidden')}, grid "
+        f"{ckpt.shape[0]}x{ckpt.shape[1]}, body calibration window {ckpt.body.get('window_s', '-')} s)",
+        f"- trained on the set `{info.get('train')}`: {info.get('n_train_sessions')} sessions, "
+        f"{info.get('n_train_placements')} placements of core participants (each also mirrored), early stopping on "
+        f"`{info.get('val')}`; best epoch {ckpt.metrics.get('best_epoch')} of {ckpt.metrics.get('epochs_run')}, "
+        f"{ckpt.metrics.get('train_s', 0):.0f} s on this machine's CPU",
+        "- core population (what training sees): "
+        + ", ".join(f"{dim} in {{{', '.join(v)}}}" for dim, v in CORE.items()),
+        "- each held-out family is the core population with one dimension moved to values training never saw: "
+        + "; ".join(f"{name}: {', '.join(f'{d} = {v}' for d, v in over.items())}" for name, over in HELD_OUT.items()),
+        f"- gamma = {gamma} (`planner.gamma`); tolerance |di| <= {TOL[0]}, |dj| <= {TOL[1]} cells; the errors are "
+        "of the argmax of `p_bar`, in cells",
+        "",
+        "## Issue 12's floors on each held-out family (paper rule)",
+        "",
+        targets,
+        f"All met: {'yes' if met else 'NO'}.",
+        "",
+        "## Every family (paper rule: p_hat > gamma)",
+        "",
+        family_table(families, gamma, "paper"),
+        "## Every family (concentrated rule)",
+        "",
+        family_table(families, gamma, "concentrated"),
+        "## 30 s rests of every rest style (no placement at all)",
+        "",
+        rest_table(rests, gamma),
+    ]
+    for rule in RULES:
+        lines += [f"## Trade-off of the {rule} rule (all held-out families pooled)", "", curve_table(held_out, gammas, rule)]
+    lines += [NOTES]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines))
+    return met
 
 
 NOTES = """## How to read it
 
-- Each ablation is trained with the shipped checkpoint's configuration, seed and participant split,
-  changing one thing: the input features (gesture = palm, elbow, shoulder and their velocities;
-  gaze = head position, head normal, gaze-table point psi and their velocities) or the encoder
-  (a 2-layer causal transformer in place of the GRU, same decoder).
-- Extra rows (`--extra`) are other checkpoints evaluated on the same test trajectories; the
-  76-trajectory model's participants (dataset seed 2022) are all different people from these.
-- The data are simulated (services/robot_sim/person.py through perception's truth-mode sensing), not
-  the paper's recordings; the figures say how well the model reads *our* simulated people. The
-  paper's 2.025 cells is the error of its last predictive action in live trials, not one of these
-  columns.
-- `p_bar` (what the planner reads) lags `p` by design (h maps with decay eps, and 1/h
-  normalisation), so it is a little worse at each point but steadier.
+- A fraction of the reach is (t - t0) / (arrive - t0): 0 when the hand starts moving, 1 when the cube
+  touches the table; a negative first trigger fired before the hand moved; "never" means fewer than
+  half of the placements triggered before their release.
+- A rest frame is one outside every placement's request..done; the 30 s rests are separate sessions
+  with no placement, one table row per rest style (fidgets included).
+- The data are simulated people (services/robot_sim/person_style.py) seen through perception's
+  truth-mode sensing model, not the paper's recordings.
 """
 
 
-def write_doc(path: Path, ckpt: Checkpoint, ds: PlacementSet, test: PlacementSet, table: str,
-              results: dict[str, Any]) -> None:
-    tr = ckpt.train
-    lines = [
-        "# Intent model: evaluation on test participants",
-        "",
-        "Written by `python -m studies.intent.evaluate` (services/intent/README.md gives the exact "
-        "commands); do not edit by hand.",
-        "",
-        f"- checkpoint: `{results['checkpoint']}` ({ckpt.arch}, hidden {ckpt.model_kwargs.get('hidden')}, "
-        f"grid {ckpt.shape[0]}x{ckpt.shape[1]}, label s_x={ckpt.label.get('s_x')}, s_y={ckpt.label.get('s_y')})",
-        f"- dataset: `{ckpt.dataset.get('name', '?')}` ({len(ds)} trajectories, "
-        f"{len(np.unique(ds.participant))} simulated participants, seed {ds.meta.get('seed', '?')}); "
-        f"split by participant with seed {tr.get('split_seed', 0)}",
-        f"- training: {ckpt.dataset.get('n_train', '?')} training / {ckpt.dataset.get('n_val', '?')} validation "
-        f"trajectories, best epoch {ckpt.metrics.get('best_epoch')} of {ckpt.metrics.get('epochs_run')} "
-        f"(early stopping, patience {tr.get('patience')}), {ckpt.metrics.get('train_s', 0):.0f} s on this machine's CPU",
-        f"- test split: {len(test)} trajectories of {len(np.unique(test.participant))} participants never seen in training",
-        f"- points: 25/50/75/100% of the reach (from the hand starting to move to the cube touching the table) "
-        f"and the release frame (after the dwell on the table); "
-        f"weighted p_bar with h={tr.get('history', 10)}, eps={tr.get('decay', 0.1)}",
-        "",
-        "## Results",
-        "",
-        table,
-        "",
-        "## Targets (issue 5, shipped checkpoint, raw p)",
-        "",
-        "| target | measured | met |",
-        "|---|---:|:---:|",
-    ]
-    m = results["main"]["p"]
-    for text, value, ok in (
-            ("mean euclidean error at 50% <= 1.5 cells", f"{m['50%']['mean_err_cells']:.2f}", m["50%"]["mean_err_cells"] <= 1.5),
-            ("mean euclidean error at release <= 0.5 cell", f"{m['release']['mean_err_cells']:.2f}", m["release"]["mean_err_cells"] <= 0.5),
-            ("within tolerance at 75% >= 90%", f"{m['75%']['within_tol']:.0%}", m["75%"]["within_tol"] >= 0.9)):
-        lines.append(f"| {text} | {value} | {'yes' if ok else 'NO'} |")
-    lines += ["", "## Observations (computed from the tables above)", ""]
-    for key, r in results.items():
-        if not isinstance(r, dict) or "label" not in r:
-            continue
-        d50 = r["p"]["50%"]["mean_err_cells"] - m["50%"]["mean_err_cells"]
-        drel = r["p"]["release"]["mean_err_cells"] - m["release"]["mean_err_cells"]
-        extra = f"; trained in {r['train_s']:.0f} s ({r['epochs']} epochs)" if "train_s" in r else ""
-        if "dataset" in r:
-            extra += f"; trained on `{r['dataset'].get('name')}` ({r['dataset'].get('n_train')} training trajectories)"
-        lines.append(f"- {r['label']}: mean error {d50:+.2f} cells at 50% and {drel:+.2f} at release against "
-                     f"the shipped model{extra}.")
-    lines += ["", NOTES]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines))
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="evaluate an intent checkpoint through the live predictor path")
+    ap.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
+    ap.add_argument("--cache", type=Path, default=Path("var/intent/sessions"))
+    ap.add_argument("--gamma", type=float, default=None, help="default: planner.gamma")
+    ap.add_argument("--doc", type=Path, default=None, help="write the markdown report here")
+    ap.add_argument("--json", type=Path, default=None, help="write the metrics as JSON here")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(1)
+    ckpt = Checkpoint.load(args.checkpoint)
+    settings = Settings(grid={k: ckpt.grid[k] for k in ("n", "m", "cell", "x0", "y_center", "table_z") if k in ckpt.grid})
+    gamma = settings.planner.gamma if args.gamma is None else args.gamma
+    families, rests = evaluate(ckpt, settings, args.cache, not args.no_progress)
+    print(family_table(families, gamma, "paper"))
+    print(rest_table(rests, gamma))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({
+            "families": {f.name: {rule: score(f.runs, f.ds, gamma, rule, f.mirrored) for rule in RULES} for f in families},
+            "rests": {s: {rule: rest_triggers(r, gamma, rule) for rule in RULES} for s, r in rests.items()}}, indent=1))
+    if args.doc:
+        try:
+            name = str(args.checkpoint.resolve().relative_to(Path(__file__).resolve().parents[2]))
+        except ValueError:
+            name = str(args.checkpoint)
+        met = write_doc(args.doc, ckpt, name, families, rests, gamma)
+        print(f"wrote {args.doc}; issue 12's floors {'met' if met else 'NOT met'}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,12 +1,24 @@
-"""Training command for the intent model (seeded, progress bar, early stopping on validation).
+"""Training the intent model on recorded sessions (seeded, early stopping on validation sessions).
 
-    python -m studies.intent.train --dataset large --out services/intent/checkpoints/default.pt
+    python -m studies.intent.train --out services/intent/checkpoints/default.pt
 
-trains on the training participants of a dataset (``--data FILE.npz`` or a generated ``--dataset``
-name, cached under ``--cache``), stops early when the validation loss has not improved for
-``--patience`` epochs, keeps the best epoch and writes a checkpoint with its configuration, feature
-normalisation and metrics (validation and test, studies/intent/evaluate.py). Same seed, same data,
-same checkpoint.
+What the model is trained on, and why:
+
+- inputs: each session's frames through the predictor's own `BodyFrame` (services/intent/body.py),
+  in order, so the calibration the model sees is the one the service computes; then standardised
+  (`FeatureNormalizer`, fitted on the training frames);
+- both hands: every training session is used as recorded and mirrored about the grid's centre line
+  (`mirror_frames`; its cells mirrored too), so a left-handed person is no stranger;
+- sequences: the live predictor resets its state when the person rests (or after a gap), but a
+  hovering or fidgeting hand may keep it from resting, so a sequence starts anywhere from the
+  previous placement's release to just before the hand moves, and ends ``tail_s`` after the
+  release; rest-only sequences (from the rests of the sessions) are added, labelled zero;
+- labels: the paper's Gaussian around the true cell times c = 1 - exp(-5 tau / T), with tau and T
+  counted from the moment the hand starts moving (the frames before carry no placement: zero);
+- loss: the paper's sum over frames of c times the squared error summed over the cells, plus the
+  same squared error on the frames without a placement, weighted ``rest_weight`` (the paper's
+  weight c is ~0 there, which would leave the model free to be confident at rest);
+- a new random set of sequences every epoch; the best validation epoch is kept.
 """
 from __future__ import annotations
 
@@ -22,170 +34,248 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from services.intent.body import BodyFrame, mirror_frames
 from services.intent.checkpoint import Checkpoint
-from shared.contract.features import CUES
-from studies.intent.data import PlacementSet, make_batch
-from services.intent.labels import placement_loss
+from services.intent.labels import confidence, gaussian_label, placement_loss
 from services.intent.model import FeatureNormalizer, build_model
-
-#: the feature groups of each ablation: the contract's cues (shared/contract/features.py); each
-#: group's velocities (``d_<group>.<axis>``) go with it. Names come from the dataset's meta.
-FEATURE_GROUPS = CUES
+from shared.contract.features import CUES, FEATURE_NAMES
+from studies.intent.sessions import SessionSet
 
 
 @dataclass
 class TrainConfig:
     arch: str = "gru"
-    features: str = "all"  # all | gesture | gaze
+    features: str = "all"  # all | gesture | gaze (the paper's cues, shared/contract/features.py)
     hidden: int = 64
     layers: int = 1
     channels: int = 32
     dropout: float = 0.1
-    lr: float = 1e-3
+    lr: float = 2e-3
     weight_decay: float = 1e-4
-    batch: int = 16
-    epochs: int = 300
-    patience: int = 30
+    batch: int = 32
+    epochs: int = 60
+    patience: int = 12
     seed: int = 0
-    split_seed: int = 0
     s_x: float = 1.0
     s_y: float = 1.0
     noise: float = 0.05  # std of the Gaussian noise added to normalised inputs during training
+    tail_s: float = 0.4  # a placement's sequence ends this long after the release
+    rest_weight: float = 1.0  # loss weight of a frame without a placement
+    rest_sequences: float = 0.5  # rest-only sequences per placement sequence
+    body_window_s: float = 10.0  # BodyFrame's calibration window
+    mirror: bool = True
     history: int = 10  # h and eps of the weighted prediction (from intent.history / intent.decay),
     decay: float = 0.1  # recorded for evaluation
 
 
-def feature_columns(ds: PlacementSet, group: str) -> np.ndarray:
-    """Indices of the feature entries of an ablation group (``all``: every entry)."""
+def feature_columns(group: str) -> np.ndarray:
+    """Indices of the feature entries of a cue (``all``: every entry); a group's velocities go with it."""
     if group == "all":
-        return np.arange(ds.feature_size)
-    if group not in FEATURE_GROUPS:
-        raise ValueError(f"unknown feature group {group!r}; one of all, {', '.join(FEATURE_GROUPS)}")
-    names = ds.meta.get("feature_names")
-    if not names or len(names) != ds.feature_size:
-        raise ValueError("the dataset has no feature names; ablations need them")
-    prefixes = FEATURE_GROUPS[group]
-    cols = [k for k, name in enumerate(names) if name.removeprefix("d_").split(".")[0] in prefixes]
-    if not cols:
-        raise ValueError(f"no feature of group {group!r} among {names}")
-    return np.asarray(cols, dtype=np.int64)
+        return np.arange(len(FEATURE_NAMES))
+    if group not in CUES:
+        raise ValueError(f"unknown feature group {group!r}; one of all, {', '.join(CUES)}")
+    return np.array([k for k, name in enumerate(FEATURE_NAMES)
+                     if name.removeprefix("d_").split(".")[0] in CUES[group]], dtype=np.int64)
 
 
-def train_model(train: PlacementSet, val: PlacementSet, cfg: TrainConfig, progress: bool = True,
-                layout: int = 1, dataset_info: dict[str, Any] | None = None) -> tuple[Checkpoint, dict[str, Any]]:
+@dataclass
+class Stream:
+    """One session ready for training: model inputs per frame and the truth of its placements."""
+
+    x: np.ndarray  # float32[T, D] normalised inputs
+    t: np.ndarray  # float64[T]
+    cells: np.ndarray  # int64[P, 2]
+    times: np.ndarray  # float64[P, 5] (SessionSet.TIMES)
+
+
+def body_frames(ds: SessionSet, s: int, window_s: float, mirrored: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Session s's frames as the predictor's BodyFrame rewrites them (optionally mirrored first)."""
+    sl = ds.frames(s)
+    f = mirror_frames(ds.f[sl], float(ds.grid["y_center"])) if mirrored else ds.f[sl]
+    return BodyFrame(window_s).run(ds.t[sl], f, ds.valid[sl])
+
+
+def streams(ds: SessionSet, norm: FeatureNormalizer | None, cfg: TrainConfig, mirror: bool
+            ) -> tuple[list[Stream], FeatureNormalizer]:
+    """Every session (and its mirror image) as model inputs; fits the normaliser when none is given."""
+    n, m = ds.shape
+    raw = []
+    for s in range(len(ds)):
+        cells = ds.cell[ds.placements(s)]
+        for mirrored in ((False, True) if mirror else (False,)):
+            f, valid = body_frames(ds, s, cfg.body_window_s, mirrored)
+            c = np.stack([cells[:, 0], m - 1 - cells[:, 1]], 1) if mirrored else cells
+            raw.append((f, valid, ds.t[ds.frames(s)], c, ds.times[ds.placements(s)]))
+    if norm is None:
+        norm = FeatureNormalizer.fit(np.concatenate([r[0] for r in raw]), np.concatenate([r[1] for r in raw]),
+                                     feature_columns(cfg.features))
+    return [Stream(norm.transform(f, v), t, c, tm) for f, v, t, c, tm in raw], norm
+
+
+def frame_targets(st: Stream, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per frame: the placement whose label it carries (-1: none), its confidence c and its loss weight."""
+    T = len(st.t)
+    which = np.full(T, -1, np.int64)
+    c = np.zeros(T)
+    for p, (_, start, _, release, _) in enumerate(st.times):
+        end = release + cfg.tail_s
+        inside = (st.t >= start) & (st.t <= end)
+        which[inside] = p
+        c[inside] = confidence(st.t[inside] - start, end - start)
+    weight = np.where(which >= 0, c, cfg.rest_weight)
+    return which, c, weight
+
+
+def draw_sequences(st: Stream, cfg: TrainConfig, rng: np.random.Generator) -> list[tuple[int, int]]:
+    """(first, end) frame windows of one stream: one per placement and some rest-only ones."""
+    t = st.t
+    out = []
+    prev_release = t[0]
+    for _, start, _, release, done in st.times:
+        lo = int(np.searchsorted(t, prev_release))
+        hi = max(lo + 1, int(np.searchsorted(t, start)) - 2)
+        end = int(np.searchsorted(t, release + cfg.tail_s)) + 1
+        out.append((int(rng.integers(lo, hi)), min(end, len(t))))
+        prev_release = release
+    rests = []  # the rests: before the first placement, between two, after the last
+    edges = [t[0]] + [x for _, start, _, _, done in st.times for x in (start, done)] + [t[-1]]
+    for a, b in zip(edges[0::2], edges[1::2]):
+        i, j = int(np.searchsorted(t, a)), int(np.searchsorted(t, b))
+        if j - i > 30:
+            rests.append((i, j))
+    for _ in range(int(round(cfg.rest_sequences * len(st.times)))) if rests else ():
+        i, j = rests[int(rng.integers(len(rests)))]
+        length = int(rng.integers(min(30, j - i), j - i + 1))
+        first = int(rng.integers(i, j - length + 1))
+        out.append((first, first + length))
+    return out
+
+
+class Batches:
+    """Padded batches of sequences with their labels and loss weights, labels built per batch."""
+
+    def __init__(self, data: list[Stream], cfg: TrainConfig, shape: tuple[int, int]) -> None:
+        self.data, self.cfg = data, cfg
+        n, m = shape
+        self.bases = np.stack([gaussian_label(n, m, i, j, cfg.s_x, cfg.s_y) for i in range(n) for j in range(m)]
+                              ).astype(np.float32)  # [n*m, n, m]
+        self.m = m
+        self.targets = [frame_targets(st, cfg) for st in data]
+
+    def sequences(self, rng: np.random.Generator) -> list[tuple[int, int, int]]:
+        return [(k, a, b) for k, st in enumerate(self.data) for a, b in draw_sequences(st, self.cfg, rng)]
+
+    def batch(self, seqs: list[tuple[int, int, int]]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        L = max(b - a for _, a, b in seqs)
+        D = self.data[0].x.shape[1]
+        n, m = self.bases.shape[1:]
+        x = np.zeros((len(seqs), L, D), np.float32)
+        y = np.zeros((len(seqs), L, n, m), np.float32)
+        w = np.zeros((len(seqs), L), np.float32)
+        for r, (k, a, b) in enumerate(seqs):
+            st, (which, c, weight) = self.data[k], self.targets[k]
+            x[r, : b - a] = st.x[a:b]
+            w[r, : b - a] = weight[a:b]
+            lab = which[a:b]
+            on = lab >= 0
+            if on.any():
+                cells = st.cells[lab[on]]
+                y[r, : b - a][on] = c[a:b][on, None, None] * self.bases[cells[:, 0] * self.m + cells[:, 1]]
+        return torch.from_numpy(x), torch.from_numpy(y), torch.from_numpy(w)
+
+
+def train_model(train: SessionSet, val: SessionSet, cfg: TrainConfig, progress: bool = True,
+                dataset_info: dict[str, Any] | None = None) -> tuple[Checkpoint, dict[str, list[float]]]:
     """Train one model; returns its checkpoint (best validation epoch) and the loss history."""
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     n, m = train.shape
-    cols = feature_columns(train, cfg.features)
-    norm = FeatureNormalizer.fit(train.f, train.valid, cols)
-    tb = make_batch(train, norm, cfg.s_x, cfg.s_y)
-    vb = make_batch(val, norm, cfg.s_x, cfg.s_y) if len(val) else tb
+    tr_streams, norm = streams(train, None, cfg, cfg.mirror)
+    va_streams, _ = streams(val, norm, cfg, cfg.mirror)
+    tb, vb = Batches(tr_streams, cfg, (n, m)), Batches(va_streams, cfg, (n, m))
+    val_seqs = vb.sequences(np.random.default_rng(cfg.seed + 1))  # the same validation sequences every epoch
     kwargs: dict[str, Any] = dict(input_size=norm.input_size, n=n, m=m, hidden=cfg.hidden, layers=cfg.layers,
                                   channels=cfg.channels, dropout=cfg.dropout)
     if cfg.arch == "transformer":
-        kwargs["max_len"] = max(256, int(train.lengths.max()))
+        kwargs["max_len"] = 512
     model = build_model(cfg.arch, **kwargs)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, cfg.epochs)
     best = (float("inf"), -1, copy.deepcopy(model.state_dict()))
     hist: dict[str, list[float]] = {"train": [], "val": []}
     t_start = time.perf_counter()
+    n_in = len(norm.columns)
     bar = tqdm(range(cfg.epochs), desc=f"train {cfg.arch}/{cfg.features}", disable=not progress,
                file=sys.stderr, leave=False)
-    n_valid_in = len(cols)
     for epoch in bar:
         model.train()
-        order = torch.from_numpy(rng.permutation(len(tb)))
+        seqs = tb.sequences(rng)
+        order = rng.permutation(len(seqs))
         total = 0.0
-        for s in range(0, len(tb), cfg.batch):
-            b = tb.index(order[s:s + cfg.batch])
-            x = b.x
+        for s in range(0, len(seqs), cfg.batch):
+            x, y, w = tb.batch([seqs[k] for k in order[s:s + cfg.batch]])
             if cfg.noise > 0:
-                gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
-                noise = torch.randn(x.shape[:-1] + (n_valid_in,), generator=gen) * cfg.noise
                 x = x.clone()
-                x[..., :n_valid_in] += noise * x[..., n_valid_in:]  # noise only where the entry is valid
-            pred, _ = model(x)
-            loss = placement_loss(pred, b.labels, b.lengths)
+                x[..., :n_in] += torch.randn(x.shape[:-1] + (n_in,)) * cfg.noise * x[..., n_in:]  # valid entries only
+            loss = placement_loss(model(x)[0], y, w)
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
-            total += loss.item() * len(b)
+            total += loss.item() * len(x)
+        sched.step()
         model.eval()
         with torch.no_grad():
-            vpred, _ = model(vb.x)
-            vloss = float(placement_loss(vpred, vb.labels, vb.lengths))
-        hist["train"].append(total / len(tb))
+            vloss = sum(float(placement_loss(model(x)[0], y, w)) * len(x)
+                        for x, y, w in (vb.batch(val_seqs[s:s + 64]) for s in range(0, len(val_seqs), 64))) / len(val_seqs)
+        hist["train"].append(total / len(seqs))
         hist["val"].append(vloss)
         if vloss < best[0]:
             best = (vloss, epoch, copy.deepcopy(model.state_dict()))
-        bar.set_postfix(train=f"{total / len(tb):.3f}", val=f"{vloss:.3f}", best=best[1])
+        bar.set_postfix(train=f"{total / len(seqs):.3f}", val=f"{vloss:.3f}", best=best[1])
         if epoch - best[1] >= cfg.patience:
             break
     bar.close()
     ckpt = Checkpoint(arch=cfg.arch, model_kwargs=kwargs, state_dict=best[2], normalizer=norm,
-                      grid=dict(train.grid), layout=layout, label={"s_x": cfg.s_x, "s_y": cfg.s_y},
-                      train=asdict(cfg), dataset=dict(dataset_info or {}),
+                      grid=dict(train.grid), layout=int(train.meta.get("layout", 1)),
+                      label={"s_x": cfg.s_x, "s_y": cfg.s_y}, train=asdict(cfg), dataset=dict(dataset_info or {}),
+                      body={"window_s": cfg.body_window_s},
                       metrics={"best_epoch": best[1], "epochs_run": len(hist["val"]), "val_loss": best[0],
                                "train_s": time.perf_counter() - t_start})
     return ckpt, hist
 
 
-def train_on(ds: PlacementSet, cfg: TrainConfig, progress: bool = True,
-             dataset_info: dict[str, Any] | None = None) -> tuple[Checkpoint, dict[str, Any]]:
-    """Split ``ds`` by participant (cfg.split_seed), train on train, stop early on val, score val+test."""
-    from studies.intent.evaluate import evaluate_model
-
-    tr, va, te = ds.split_by_participant(cfg.split_seed)
-    info = {**(dataset_info or {}), "seed": ds.meta.get("seed"), "sources": ds.meta.get("sources"),
-            "n_train": len(tr), "n_val": len(va), "n_test": len(te)}
-    ckpt, hist = train_model(ds.subset(tr), ds.subset(va), cfg, progress,
-                             layout=int(ds.meta.get("layout", 1)), dataset_info=info)
-    model = ckpt.build()
-    for name, idx in (("val", va), ("test", te)):
-        if len(idx):
-            ckpt.metrics[name] = evaluate_model(model, ckpt.normalizer, ds.subset(idx), cfg.history, cfg.decay)
-    return ckpt, hist
-
-
 def main(argv: list[str] | None = None) -> int:
     from shared.runtime.config import add_config_arguments, settings_from_args
+    from studies.intent.sessions import load_or_generate
 
-    ap = argparse.ArgumentParser(description="train the intent model")
-    ap.add_argument("--data", type=Path, default=None, help="a dataset .npz (else --dataset is generated)")
-    ap.add_argument("--dataset", default="large", help="generated dataset name: default (76) or large")
-    ap.add_argument("--cache", type=Path, default=Path("var/intent"), help="cache of generated datasets")
+    ap = argparse.ArgumentParser(description="train the intent model on recorded sessions")
+    ap.add_argument("--train", default="train", help="session set to train on (studies/intent/sessions.py SETS)")
+    ap.add_argument("--val", default="val", help="session set for early stopping")
+    ap.add_argument("--cache", type=Path, default=Path("var/intent/sessions"), help="cache of recorded sets")
     ap.add_argument("--out", type=Path, default=Path("var/intent/model.pt"))
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-progress", action="store_true")
     options = [f for f in TrainConfig.__dataclass_fields__ if f not in ("history", "decay")]  # from intent.*
     for f in options:
         default = TrainConfig.__dataclass_fields__[f].default
-        ap.add_argument(f"--{f.replace('_', '-')}", dest=f"cfg_{f}", type=type(default), default=default)
+        kind = (lambda v: v.lower() in ("1", "true", "yes")) if isinstance(default, bool) else type(default)
+        ap.add_argument(f"--{f.replace('_', '-')}", dest=f"cfg_{f}", type=kind, default=default)
     add_config_arguments(ap)
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     settings = settings_from_args(args)
     cfg = TrainConfig(**{f: getattr(args, f"cfg_{f}") for f in options})
     cfg.history, cfg.decay = settings.intent.history, settings.intent.decay
-    if args.data:
-        ds = PlacementSet.load(args.data)
-        info = {"name": str(args.data)}
-    else:
-        from studies.intent.dataset import load_or_generate
-        ds = load_or_generate(args.dataset, settings=settings, cache_dir=args.cache, progress=not args.no_progress)
-        info = {"name": args.dataset}
-    if ds.shape != (settings.grid.n, settings.grid.m):
-        raise SystemExit(f"dataset grid {ds.shape} != configured grid {(settings.grid.n, settings.grid.m)}")
-    ckpt, _ = train_on(ds, cfg, progress=not args.no_progress, dataset_info=info)
+    progress = not args.no_progress
+    train = load_or_generate(args.train, settings, args.cache, progress)
+    val = load_or_generate(args.val, settings, args.cache, progress)
+    info = {"train": args.train, "val": args.val, "seed": train.meta.get("seed"), "sources": train.meta.get("sources"),
+            "n_train_sessions": len(train), "n_train_placements": len(train.cell), "n_val_sessions": len(val)}
+    ckpt, _ = train_model(train, val, cfg, progress, info)
     ckpt.save(args.out)
-    te = ckpt.metrics.get("test", {}).get("p", {})
     print(f"wrote {args.out}: best epoch {ckpt.metrics['best_epoch']} of {ckpt.metrics['epochs_run']}, "
           f"val loss {ckpt.metrics['val_loss']:.4f}, {ckpt.metrics['train_s']:.1f} s")
-    if te:
-        print("test: " + ", ".join(f"{k} err {te[k]['mean_err_cells']:.2f} tol {te[k]['within_tol']:.0%}"
-                                   for k in ("25%", "50%", "75%", "100%", "release")))
     return 0
 
 

@@ -1,33 +1,38 @@
-"""The training and evaluation commands run end to end and write what they promise."""
-import json
-
+"""The recording, training and evaluation commands run end to end and write what they promise."""
 import torch
 
-from studies.intent import evaluate, train
 from services.intent.checkpoint import Checkpoint
-
-from tests.intent.synthetic import synthetic_set
+from shared.runtime.config import Settings
+from studies.intent import evaluate, sessions, train
 
 torch.set_num_threads(1)
 
 
-def test_train_then_evaluate_with_ablations_writes_a_checkpoint_a_table_and_json(tmp_path, capsys):
-    data = tmp_path / "synth.npz"
-    synthetic_set(participants=6, per_participant=4, seed=5).save(data)
+def test_record_then_train_writes_a_set_and_a_checkpoint_with_its_configuration(tmp_path, capsys):
+    assert sessions.main(["--set", "tiny", "--out", str(tmp_path / "tiny.npz")]) == 0
+    assert sessions.SessionSet.load(tmp_path / "tiny.npz").meta["generator"] == "studies.intent.sessions"
     out = tmp_path / "model.pt"
-    assert train.main(["--data", str(data), "--out", str(out), "--epochs", "4", "--hidden", "16",
-                       "--no-progress", "--set", "intent.history=5"]) == 0
+    assert train.main(["--train", "tiny", "--val", "tiny", "--cache", str(tmp_path / "cache"), "--out", str(out),
+                       "--epochs", "2", "--hidden", "16", "--mirror", "false", "--no-progress",
+                       "--set", "intent.history=5"]) == 0
     ckpt = Checkpoint.load(out)
-    assert ckpt.train["epochs"] == 4 and ckpt.train["hidden"] == 16 and ckpt.train["history"] == 5
-    assert "test" in ckpt.metrics and ckpt.metrics["epochs_run"] == 4
-    doc, js = tmp_path / "eval.md", tmp_path / "eval.json"
-    assert evaluate.main(["--checkpoint", str(out), "--data", str(data), "--ablations", "--doc", str(doc),
-                          "--json", str(js), "--no-progress", "--extra", f"{out}=again"]) == 0
+    assert ckpt.train["epochs"] == 2 and ckpt.train["hidden"] == 16 and ckpt.train["history"] == 5
+    assert ckpt.train["mirror"] is False and ckpt.metrics["epochs_run"] == 2
+    assert ckpt.dataset["train"] == "tiny" and ckpt.body["window_s"] > 0
+    assert "wrote" in capsys.readouterr().out
+
+
+def test_the_report_has_every_family_every_rest_style_and_each_rules_trade_off(small_checkpoint, tmp_path, monkeypatch):
+    ckpt, _, ds = small_checkpoint
+    # every set of the report is the fixture's sessions: this checks the report, not the model
+    monkeypatch.setattr(evaluate, "load_or_generate", lambda *args, **kw: ds)
+    families, rests = evaluate.evaluate(ckpt, Settings(),
+                                        tmp_path, progress=False)
+    doc = tmp_path / "eval.md"
+    evaluate.write_doc(doc, ckpt, "small.pt", families, rests, gamma=0.3)
     text = doc.read_text()
-    for row in ("GRU, all features", "weighted p_bar", "gesture-only", "gaze-only", "causal transformer", "again"):
-        assert row in text
-    assert "## Targets" in text and "## Observations" in text
-    res = json.loads(js.read_text())
-    assert res["main"]["p"]["n_trajectories"] == ckpt.metrics["test"]["p"]["n_trajectories"] > 0
-    assert res["extra:again"]["p"] == res["main"]["p"]  # the same checkpoint scores the same
-    assert "release" in capsys.readouterr().out
+    for name in list(evaluate.HELD_OUT) + ["core (unseen participants)", "mirrored"] + list(sessions.REST_STYLES):
+        assert name in text, name
+    for rule in evaluate.RULES:
+        assert f"Trade-off of the {rule} rule" in text
+    assert "Issue 12's floors" in text

@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from services.intent.labels import (WeightedPrediction, confidence, gaussian_label, placement_loss,
-                                    trajectory_labels)
+from services.intent.labels import WeightedPrediction, confidence, gaussian_label, placement_loss
 
 
 def test_confidence_is_one_minus_exp_of_minus_five_t_over_T():
@@ -31,41 +30,31 @@ def test_label_is_normalised_to_max_one_even_when_the_peak_is_between_cells():
     assert lab[1, 3] == pytest.approx(lab[2, 4])
 
 
-def test_trajectory_labels_scale_the_normalised_label_by_c_t():
-    labs = trajectory_labels(5, 10, (1, 7), length=20)
-    assert labs.shape == (20, 5, 10)
-    assert np.all(labs[0] == 0)  # c_0 = 0: no confidence at the first frame
-    for t in (1, 10, 19):
-        assert labs[t].max() == pytest.approx(1 - math.exp(-5 * t / 20), rel=1e-6)
-        assert labs[t].argmax() == 1 * 10 + 7
-
-
 def test_loss_is_zero_for_a_perfect_prediction():
-    labs = torch.from_numpy(np.stack([trajectory_labels(5, 10, (2, 2), 12), trajectory_labels(5, 10, (0, 9), 12)]))
-    assert placement_loss(labs.clone(), labs, torch.tensor([12, 12])).item() == 0.0
+    labels = torch.rand(2, 6, 5, 10, generator=torch.Generator().manual_seed(1))
+    assert placement_loss(labels.clone(), labels, torch.ones(2, 6)).item() == 0.0
 
 
-def test_loss_is_the_c_t_weighted_sum_of_squared_errors_hand_computed():
-    # one trajectory of T=2 frames on a 1x2 grid, label zero, prediction 0.5 everywhere:
-    # sum_t c_t * sum_cells 0.25 = (c_0 + c_1) * 0.5 with c_0 = 0, c_1 = 1 - exp(-2.5)
+def test_loss_is_the_weighted_sum_of_squared_errors_hand_computed():
+    # one sequence of 2 frames on a 1x2 grid, label zero, prediction 0.5 everywhere, weights c_0 = 0 and
+    # c_1 = 1 - exp(-2.5): sum_t w_t * sum_cells 0.25 = c_1 * 0.5
     pred = torch.full((1, 2, 1, 2), 0.5)
-    loss = placement_loss(pred, torch.zeros_like(pred), torch.tensor([2]))
-    assert loss.item() == pytest.approx((1 - math.exp(-2.5)) * 0.5, rel=1e-6)
+    weights = torch.tensor([[0.0, 1 - math.exp(-2.5)]])
+    assert placement_loss(pred, torch.zeros_like(pred), weights).item() == pytest.approx((1 - math.exp(-2.5)) * 0.5)
 
 
-def test_loss_masks_padding_frames_whatever_they_hold():
-    lengths = torch.tensor([5, 3])
+def test_loss_ignores_padding_frames_whatever_they_hold():
+    weights = torch.tensor([[1.0, 1, 1, 1, 1], [0.5, 1, 1, 0, 0]])  # the second sequence is 3 frames long
     labels = torch.zeros(2, 5, 2, 3)
     pred = torch.rand(2, 5, 2, 3, generator=torch.Generator().manual_seed(0))
-    base = placement_loss(pred, labels, lengths).item()
+    base = placement_loss(pred, labels, weights).item()
     pred2, labels2 = pred.clone(), labels.clone()
-    pred2[1, 3:] = 1.0  # padding of the short sequence
-    labels2[1, 3:] = 123.0
-    assert placement_loss(pred2, labels2, lengths).item() == pytest.approx(base)
-    # and a padded sequence gives the same loss as the same sequence alone (batch mean of 2 vs 1)
-    alone = placement_loss(pred[1:, :3], labels[1:, :3], torch.tensor([3])).item()
-    first = placement_loss(pred[:1], labels[:1], torch.tensor([5])).item()
-    assert base == pytest.approx((alone + first) / 2)
+    pred2[1, 3:] = 1.0
+    labels2[1, 3:] = float("nan")  # not even a NaN in the padding leaks in
+    assert placement_loss(pred2, labels2, weights).item() == pytest.approx(base)
+    alone = placement_loss(pred[1:, :3], labels[1:, :3], weights[1:, :3]).item()
+    first = placement_loss(pred[:1], labels[:1], weights[:1]).item()
+    assert base == pytest.approx((alone + first) / 2)  # the batch mean
 
 
 def test_weighted_prediction_is_the_decayed_mean_over_h_maps():
