@@ -29,17 +29,15 @@ from services.planner.kinematics import build_goal_cache, tcp_pose
 from services.planner.ompl_fallback import resample_arclength, smooth_path, solve_rrtconnect
 from services.planner.stomp import Stomp, StompConfig, required_duration
 from shared.runtime.config import GridConfig
-from shared.contract.messages import HumanSkeleton
 from studies.traversal import traversal_queries
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def scene() -> World:
-    skel = HumanSkeleton(t=0.0, palm=np.array([0.70, -0.05, 0.12]), elbow=np.array([0.90, -0.12, 0.15]),
-                         shoulder=np.array([1.10, -0.20, 0.38]), head_pos=np.array([1.15, 0.0, 0.55]),
-                         head_quat=np.array([0.0, 0.0, 0.0, 1.0]))
-    return World(table_z=0.0).with_obstacles(*human_obstacles(skel, 0.03))
+    person = {"palm": np.array([0.70, -0.05, 0.12]), "elbow": np.array([0.90, -0.12, 0.15]),
+              "shoulder": np.array([1.10, -0.20, 0.38]), "head_pos": np.array([1.15, 0.0, 0.55])}
+    return World(table_z=0.0).with_obstacles(*human_obstacles(person, 0.03))
 
 
 def peak_jerk(times: np.ndarray, path: np.ndarray) -> float:

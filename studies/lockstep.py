@@ -5,12 +5,13 @@ for the person alone) by ``dt`` of sim time and passes what it produced through 
 order the services would see it:
 
 1. the planner reads the source's trial events first (the planner service subscribes to them; a
-   ``sim_reset`` must drop its action state before anything else), then robot states and skeletons;
+   ``sim_reset`` must drop its action state before anything else), then the robot states;
 2. perception answers each input (truth mode: skeletons; camera mode: the keypoint camera's frames)
-   with `Features` and each object input (truth: `ObjectTruth`; camera: the overhead frames) with an
-   `ObjectDetection`; intent answers each feature frame with a `Heatmap`;
+   with the measurement's `HumanKeypoints` and `Features` and each object input (truth:
+   `ObjectTruth`; camera: the overhead frames) with an `ObjectDetection`; intent answers each
+   feature frame with a `Heatmap`;
 3. every message that has become available by the end of the step is delivered, in order of
-   availability: heatmaps and detections to the planner, all of them to the step's record;
+   availability: keypoints, heatmaps and detections to the planner, all of them to the step's record;
 4. the planner ticks at the step's sim time; each planner `Output` takes effect at its own
    ``available_t`` (the planner charges its planning time itself, ``planner.latency_charge``): its
    trajectory is submitted to the simulator at the end of the first step that reaches that time, so
@@ -27,7 +28,8 @@ sensing model already stamps features with their availability; its ``sensing.lat
 of the model).
 
 Any stage can be left out (``None``) or replaced by a callable (an oracle): ``features(msg) ->
-Features | None``, ``detection(msg) -> ObjectDetection | None``, ``intent(features) -> Heatmap |
+Features | Perceived | None`` (a `Perceived` also gives the planner the person's keypoints; with
+`Features` alone the planner sees no person), ``detection(msg) -> ObjectDetection | None``, ``intent(features) -> Heatmap |
 None``; ``planner`` is an `ActionManager` (or anything with its step functions). ``"core"`` (the
 default) builds the service's own core from the settings. Which input a perception stage reads
 follows ``perception.source`` and ``perception.detection.source``, as in the service.
@@ -36,7 +38,7 @@ follows ``perception.source`` and ``perception.detection.source``, as in the ser
     harness = Lockstep(settings, Simulator(settings, cameras=False))        # all four cores
     plan = harness.sim.start_placement((2, 3), participant_seed=7)
     while harness.t < plan.t_done:
-        rec = harness.step(0.01)   # rec.sim (events, robot_states, skeletons, objects, frames),
+        rec = harness.step(0.01)   # rec.sim (events, robot_states, skeletons, objects, frames), rec.keypoints,
                                    # rec.features, rec.detections, rec.heatmaps, rec.outputs, rec.rejected
 
 Also: `run_until(t_end, dt)` (the records), `reset(...)` (the simulator's, dropping trajectories not
@@ -53,7 +55,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
 from services.robot_sim.executor import TrajectoryRejected
-from shared.contract.messages import (Features, Heatmap, HumanSkeleton, ObjectDetection, RobotState, Trajectory,
+from shared.contract.messages import (Features, Heatmap, HumanKeypoints, ObjectDetection, RobotState, Trajectory,
                                       TrialEvent)
 from shared.runtime.config import Settings
 
@@ -67,7 +69,7 @@ Latency = float | Literal["wall"]
 CORE = "core"
 Stage = Callable[[Any], Any]
 #: the planner's step function for each message it reads
-PLANNER_INPUTS = {TrialEvent: "on_trial_event", RobotState: "on_robot_state", HumanSkeleton: "on_skeleton",
+PLANNER_INPUTS = {TrialEvent: "on_trial_event", RobotState: "on_robot_state", HumanKeypoints: "on_keypoints",
                   Heatmap: "on_heatmap", ObjectDetection: "on_detection"}
 
 
@@ -85,6 +87,7 @@ class StepRecord:
 
     t: float
     sim: Any  # the source's step output: events, robot_states, skeletons, objects, frames
+    keypoints: list[HumanKeypoints] = field(default_factory=list)
     features: list[Features] = field(default_factory=list)
     detections: list[ObjectDetection] = field(default_factory=list)
     heatmaps: list[Heatmap] = field(default_factory=list)
@@ -146,7 +149,8 @@ class Lockstep:
                                      "(turn cameras on, or choose the truth source in the settings)")
             self.perception = PerceptionCore(settings)
         if features == CORE:
-            features = self.perception.on_base_frame if self.camera_features else self.perception.on_skeleton
+            features = self.perception.perceive_base_frame if self.camera_features \
+                else self.perception.perceive_skeleton
         if detection == CORE:
             detection = self.perception.on_overhead_frame if self.camera_detection else self.perception.on_objects
         self.predictor = None
@@ -202,7 +206,7 @@ class Lockstep:
             if self.tell_planner:
                 for ev in out.events:
                     self._queue(self.planner.on_trial_event(ev))
-            for msg in (*out.robot_states, *out.skeletons):
+            for msg in out.robot_states:
                 self._to_planner(msg)
         self._perceive(out)
         self._deliver(rec)
@@ -228,10 +232,6 @@ class Lockstep:
     def _perceive(self, out: Any) -> None:
         """Perception, then intent, on this step's inputs in arrival order (one perception worker)."""
         cfg = self.settings.perception
-        if self.camera_features and self.perception is not None:
-            for ev in out.events:  # camera frames carry no placement id: the service takes it from here
-                if ev.event == "placement_start":
-                    self.perception.set_placement(ev.placement_id)
 
         def camera(name: str) -> list:
             return [f for f in out.frames if f.name == name]
@@ -247,6 +247,9 @@ class Lockstep:
                 self._count(f"no_{kind}")
                 continue
             ready = self.perception_worker.done(t, wall)
+            if kind == "features" and hasattr(result, "keypoints"):  # perception.pipeline.Perceived
+                self._in_flight_push(ready, "keypoints", result.keypoints)
+                result = result.features
             self._in_flight_push(ready, kind, result)
             if kind == "features" and self.intent is not None:
                 heatmap, wall = timed(self.intent, result)

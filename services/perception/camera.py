@@ -205,10 +205,10 @@ class MarkerKeypointDetector:
                 best, best_score = (t, r), score
         return best
 
-    def detect(self, frame: CameraFrame, placement_id: int | None = None) -> Keypoints:
+    def detect(self, frame: CameraFrame) -> Keypoints:
         hits = self.find_markers(frame)
         pose = self.head_pose(hits, frame.world_from_camera[:3, 3])
-        kp = Keypoints(t=frame.t, frame=frame.frame, placement_id=placement_id, extra={"hits": hits})
+        kp = Keypoints(t=frame.t, frame=frame.frame, extra={"hits": hits})
         kp.palm, kp.elbow, kp.shoulder = (None if hits[n] is None else hits[n].world for n in BODY_MARKERS)
         if pose is not None:
             kp.head_pos, rot = pose

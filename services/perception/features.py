@@ -18,7 +18,7 @@ import numpy as np
 from shared.runtime.config import Settings
 from services.perception.config import PerceptionConfig
 from shared.contract.features import FEATURE_SIZE, GROUP_SLICE, GROUPS, LAYOUT_VERSION, VELOCITY_SLICE
-from shared.contract.messages import Features
+from shared.contract.messages import KEYPOINT_NAMES, Features, HumanKeypoints
 
 TABLE_NORMAL = np.array([0.0, 0.0, 1.0])
 
@@ -36,9 +36,22 @@ class Keypoints:
     shoulder: np.ndarray | None = None
     head_pos: np.ndarray | None = None
     head_normal: np.ndarray | None = None  # unit vector, the head frame's +x axis
-    placement_id: int | None = None
     frame: int = 0
     extra: dict = field(default_factory=dict)
+
+    def message(self) -> HumanKeypoints:
+        """The measurement as published on ``perception/human/keypoints`` (not measured: NaN, invalid)."""
+        values = {}
+        for name in KEYPOINT_NAMES:
+            v = getattr(self, name)
+            v = None if v is None else np.asarray(v, dtype=np.float64).reshape(3)
+            if v is not None and name == "head_normal":
+                norm = float(np.linalg.norm(v))
+                v = v / norm if 1e-9 < norm < math.inf else None
+            values[name] = v if v is not None and np.all(np.isfinite(v)) else None
+        valid = np.array([values[n] is not None for n in KEYPOINT_NAMES])
+        return HumanKeypoints(t=self.t, frame=self.frame, valid=valid,
+                              **{n: np.full(3, np.nan) if v is None else v for n, v in values.items()})
 
 
 def tilt_down(normal: np.ndarray, tilt_deg: float, up: np.ndarray = TABLE_NORMAL) -> np.ndarray | None:
@@ -156,4 +169,4 @@ class FeatureExtractor:
             if vel is not None:
                 f[VELOCITY_SLICE[g]] = vel
         return Features(t=kp.t if stamp is None else stamp, f=f, valid=np.isfinite(f),
-                        layout=LAYOUT_VERSION, placement_id=kp.placement_id, frame=kp.frame)
+                        layout=LAYOUT_VERSION, frame=kp.frame)

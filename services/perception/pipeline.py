@@ -1,20 +1,33 @@
-"""The perception core: messages in, `Features` and `ObjectDetection` out, no Zenoh.
+"""The perception core: messages in, `HumanKeypoints`, `Features` and `ObjectDetection` out, no Zenoh.
 
 `PerceptionCore` is what the service wraps and what lockstep batch studies call in-process:
-`on_skeleton` (truth mode: sensing model, then features), `on_base_frame` (camera mode: marker
-keypoints, then features) and `on_overhead_frame` (object detection; `on_objects` when
-`detection.source = "truth"`). Every output is stamped with the `t` of the input it answers.
+`perceive_skeleton` (truth mode: sensing model, then features), `perceive_base_frame` (camera mode:
+marker keypoints, then features) give a `Perceived` (the measurement as `HumanKeypoints` and the
+features of that same measurement); `on_skeleton` and `on_base_frame` give the features alone.
+`on_overhead_frame` is object detection (`on_objects` when `detection.source = "truth"`). Features
+and detections are stamped with the `t` of the input they answer, keypoints with the time they
+describe. Nothing of the simulator's truth beyond what is sensed passes through (no placement id).
 """
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 
 from services.perception.camera import MarkerKeypointDetector
 from services.perception.detection import ObjectDetector
-from services.perception.features import FeatureExtractor
+from services.perception.features import FeatureExtractor, Keypoints
 from services.perception.sensing import SensingModel
 from shared.runtime.config import Settings
-from shared.contract.messages import CameraFrame, Features, HumanSkeleton, ObjectDetection, ObjectTruth
+from shared.contract.messages import (CameraFrame, Features, HumanKeypoints, HumanSkeleton, ObjectDetection,
+                                      ObjectTruth)
+
+
+class Perceived(NamedTuple):
+    """One measurement of the person: its keypoints and its features."""
+
+    keypoints: HumanKeypoints
+    features: Features
 
 
 class PerceptionCore:
@@ -26,28 +39,32 @@ class PerceptionCore:
         self.sensing = SensingModel(cfg.sensing)
         self.keypoints = MarkerKeypointDetector(cfg.keypoints, face_model)
         self.detector = ObjectDetector(cfg.detection, settings.grid)
-        self.placement_id: int | None = None
 
     def reset(self, seed: int | None = None) -> None:
         self.features.reset()
         self.sensing.reset(seed)
         self.detector.reset()
 
-    def set_placement(self, placement_id: int | None) -> None:
-        """Tag camera-mode features with the placement the trial announced."""
-        self.placement_id = placement_id
+    def perceive_skeleton(self, sk: HumanSkeleton) -> Perceived | None:
+        """Truth mode: the measurement available at sk.t, or None when the sensed frame is lost."""
+        kp = self.sensing.step(sk)
+        return None if kp is None else self._perceived(kp, sk.t)
+
+    def perceive_base_frame(self, frame: CameraFrame) -> Perceived:
+        """Camera mode: the measurement of one robot-base RGB-D frame."""
+        return self._perceived(self.keypoints.detect(frame), frame.t)
 
     def on_skeleton(self, sk: HumanSkeleton) -> Features | None:
         """Truth mode: the features available at sk.t, or None when the sensed frame is lost."""
-        kp = self.sensing.step(sk)
-        if kp is None:
-            return None
-        return self.features.step(kp, stamp=sk.t)
+        out = self.perceive_skeleton(sk)
+        return None if out is None else out.features
 
     def on_base_frame(self, frame: CameraFrame) -> Features:
         """Camera mode: the features of one robot-base RGB-D frame."""
-        kp = self.keypoints.detect(frame, self.placement_id)
-        return self.features.step(kp, stamp=frame.t)
+        return self.perceive_base_frame(frame).features
+
+    def _perceived(self, kp: Keypoints, stamp: float) -> Perceived:
+        return Perceived(kp.message(), self.features.step(kp, stamp=stamp))
 
     def on_overhead_frame(self, frame: CameraFrame) -> ObjectDetection:
         return self.detector.step(frame)

@@ -83,4 +83,4 @@ class SensingModel:
             out["head_pos"], normal = None, None
             self.counters["dropped_keypoints"] += 1
         return Keypoints(t=sk.t, palm=out["palm"], elbow=out["elbow"], shoulder=out["shoulder"],
-                         head_pos=out["head_pos"], head_normal=normal, placement_id=sk.placement_id)
+                         head_pos=out["head_pos"], head_normal=normal)

@@ -1,17 +1,18 @@
 """The perception service: a thin Zenoh wrapper around `PerceptionCore`.
 
 Subscriptions only enqueue into the service's inbox (Zenoh threads stay free); the service thread
-processes the inputs in arrival order and publishes `perception/features` and `perception/object`. Malformed payloads are
-dropped and counted by the bus; a frame that decodes but fails in processing is counted in
+processes the inputs in arrival order and publishes, per measurement of the person, its
+`perception/human/keypoints` and `perception/features`, and `perception/object`. Malformed payloads
+are dropped and counted by the bus; a frame that decodes but fails in processing is counted in
 ``processing_errors`` and skipped.
 """
 from __future__ import annotations
 
 from typing import Any
 
-from services.perception.pipeline import PerceptionCore
+from services.perception.pipeline import PerceptionCore, Perceived
 from shared.runtime.bus import Bus
-from shared.contract.messages import CameraFrame, HumanSkeleton, ObjectDetection, ObjectTruth, TrialEvent
+from shared.contract.messages import CameraFrame, HumanSkeleton, ObjectDetection, ObjectTruth
 from shared.runtime.service import Service
 
 
@@ -25,13 +26,13 @@ class PerceptionService(Service):
 
     def start(self, bus: Bus) -> None:
         cfg = self.settings.perception
+        self.pub_keypoints = bus.publisher(self.keys.keypoints)
         self.pub_features = bus.publisher(self.keys.features)
         self.pub_object = bus.publisher(self.keys.object_detection)
         if cfg.source == "truth":
             self.on(bus, self.keys.skeleton, HumanSkeleton, self._on_skeleton)
         else:
             self.on(bus, self.keys.camera(cfg.keypoints.camera), CameraFrame, self._on_base_frame)
-            bus.subscribe(self.keys.trial_events, TrialEvent, self._on_event)
         if cfg.detection.source == "camera":
             self.on(bus, self.keys.camera(cfg.detection.camera), CameraFrame,
                     lambda frame: self._publish_detection(self.core.on_overhead_frame(frame)))
@@ -39,20 +40,19 @@ class PerceptionService(Service):
             self.on(bus, self.keys.objects, ObjectTruth,
                     lambda objects: self._publish_detection(self.core.on_objects(objects)))
 
-    def _on_event(self, ev: TrialEvent) -> None:
-        if ev.event == "placement_start":
-            self.core.set_placement(ev.placement_id)
-
     def _on_skeleton(self, sk: HumanSkeleton) -> None:
-        feats = self.core.on_skeleton(sk)
-        if feats is None:
+        out = self.core.perceive_skeleton(sk)
+        if out is None:
             self.counters.inc("frames_lost")
             return
-        self.pub_features.put(feats)
-        self.counters.inc("features")
+        self._publish_person(out)
 
     def _on_base_frame(self, frame: CameraFrame) -> None:
-        self.pub_features.put(self.core.on_base_frame(frame))
+        self._publish_person(self.core.perceive_base_frame(frame))
+
+    def _publish_person(self, out: Perceived) -> None:
+        self.pub_features.put(out.features)  # first: intent's input is the latency-critical one
+        self.pub_keypoints.put(out.keypoints)
         self.counters.inc("features")
 
     def _publish_detection(self, det: ObjectDetection) -> None:

@@ -16,7 +16,9 @@ No stop-and-go storms - the hysteresis, all on sim time:
    consecutive heatmaps before it may preempt;
 3. dwell: at least ``dwell_s`` between two predictive trajectories;
 4. re-arming: after an object is handled, predictive actions wait until p_hat falls to gamma or
-   below (or a heatmap of a new placement_id arrives), so the last reach cannot send the arm back;
+   below, or a heatmap of a new episode arrives (`Heatmap.episode`: intent's own count of the
+   activity episodes it observed; the handled episode is the latest heatmap's at the definitive
+   decision; while intent gives none, only p_hat re-arms), so the last reach cannot send the arm back;
 5. abandoning (sequencing.py): a predictive action that arrived, with no object found and no
    heatmap above gamma for ``predictive_abandon_s``, returns to ready.
 Definitive actions bypass 2 and 3: the detected position is the truth.
@@ -52,7 +54,7 @@ class Predictive:
         if s.halted:
             return None
         if not s.armed:
-            if msg.p_hat <= cfg.gamma or (msg.placement_id is not None and msg.placement_id != s.handled_placement):
+            if msg.p_hat <= cfg.gamma or (msg.episode is not None and msg.episode != s.handled_episode):
                 s.armed = True
             else:
                 return None
@@ -120,7 +122,7 @@ class Definitive:
             return False
         s.object_pos, s.object_cell = pos, cell
         s.armed = False
-        s.handled_placement = s.skeleton.placement_id if s.skeleton is not None else None
+        s.handled_episode = s.latest_episode
         s.definitive_pending = True
         return True
 

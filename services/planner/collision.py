@@ -1,5 +1,8 @@
 """The planner's collision world: table plane, the person (capsules + head sphere), cubes on the table.
 
+The person is built from the keypoints perception measured (person.py): a shape whose keypoints
+are not known is left out.
+
 Distances are signed clearances between the arm's spheres (kinematics.SPHERES) and every obstacle,
 with each obstacle already inflated by its safety margin, so ``clearance >= 0`` means collision-free.
 One `World` is used by STOMP's cost, by the dense validity check of its result, and by the OMPL
@@ -8,13 +11,13 @@ process as is).
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from services.planner.kinematics import LOWER, SPHERES, UPPER, sphere_xyz
 from shared.workcell.markers import CUBE_SIZE
-from shared.contract.messages import HumanSkeleton
 
 
 #: clearance a path must keep at every checked sample: between samples ``resolution`` rad apart the
@@ -116,15 +119,35 @@ def densify(path: np.ndarray, resolution: float) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def human_obstacles(skel: HumanSkeleton, margin: float, geom: HumanGeometry = HumanGeometry()):
-    """Capsules (upper arm, forearm, hand) and the head sphere of a skeleton, inflated by ``margin``."""
-    fore = skel.palm - skel.elbow
-    n = np.linalg.norm(fore)
-    tip = skel.palm + (fore / n * geom.hand_length if n > 1e-6 else 0.0)
-    capsules = np.stack([np.stack([skel.shoulder, skel.elbow]), np.stack([skel.elbow, skel.palm]),
-                         np.stack([skel.palm, tip])])
-    capsule_r = np.array([geom.upper_arm, geom.forearm, geom.hand]) + margin
-    return capsules, capsule_r, skel.head_pos[None, :], np.array([geom.head + margin])
+def human_obstacles(points: Mapping[str, np.ndarray], margin: float, geom: HumanGeometry = HumanGeometry()):
+    """Capsules (upper arm, forearm, hand) and spheres (head; a hand without its direction) of the
+    person's known keypoints (``palm``, ``elbow``, ``shoulder``, ``head_pos``), inflated by ``margin``.
+
+    A capsule needs both its ends; the hand capsule points along the forearm, so a palm without its
+    elbow is a sphere covering the hand whichever way it points; a head without ``head_pos`` is left out.
+    """
+    palm, elbow, shoulder, head = (points.get(n) for n in ("palm", "elbow", "shoulder", "head_pos"))
+    caps, cap_r, sph, sph_r = [], [], [], []
+    if shoulder is not None and elbow is not None:
+        caps.append((shoulder, elbow))
+        cap_r.append(geom.upper_arm)
+    if elbow is not None and palm is not None:
+        caps.append((elbow, palm))
+        cap_r.append(geom.forearm)
+    if palm is not None:
+        fore = palm - elbow if elbow is not None else np.zeros(3)
+        n = float(np.linalg.norm(fore))
+        if n > 1e-6:
+            caps.append((palm, palm + fore / n * geom.hand_length))
+            cap_r.append(geom.hand)
+        else:
+            sph.append(palm)
+            sph_r.append(geom.hand + geom.hand_length)
+    if head is not None:
+        sph.append(head)
+        sph_r.append(geom.head)
+    return (np.asarray(caps, float).reshape(-1, 2, 3), np.asarray(cap_r, float) + margin,
+            np.asarray(sph, float).reshape(-1, 3), np.asarray(sph_r, float) + margin)
 
 
 def cube_obstacles(positions: np.ndarray, margin: float):

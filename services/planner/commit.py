@@ -94,10 +94,11 @@ class Committer:
                 q_start, v_start = self.state_at(t_start)
                 gripper = self.gripper_now(t_start)
             cubes = None if self.s.object_pos is None else self.s.object_pos[None]
-            world_full = build_world(self.cfg, self.table_z, self.s.skeleton, cubes)
+            person = self.s.person.at(d.t_in)
+            world_full = build_world(self.cfg, self.table_z, person, cubes)
             # grasp, close and lift: the target is in the gripper and the gripper body reaches within
             # a few mm of the table (the fingers straddle the cube), so no table margin there
-            world_free = build_world(self.cfg, self.table_z, self.s.skeleton, None)
+            world_free = build_world(self.cfg, self.table_z, person, None)
             world_free.table_margin = -VALID_CLEARANCE  # contact-free, without the usual 5 mm
         wall0 = self.clock()
         plan = self._plan(d.stages, q_start, v_start, gripper, world_full, world_free)

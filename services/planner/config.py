@@ -39,6 +39,8 @@ class PlannerConfig(BaseModel):
         0.45, gt=0, lt=0.5, description="rad: measured q this far from the planned q(t) means the sim is not on our plan")
     # collision model
     human_margin: float = Field(0.03, ge=0, description="safety margin around the person's arm and head, m")
+    keypoint_hold_s: float = Field(
+        0.5, ge=0, description="a keypoint perception did not measure keeps its last measurement this long, s")
     table_margin: float = Field(0.01, ge=0)
     cube_margin: float = Field(0.01, ge=0)
     # STOMP and the OMPL fallback

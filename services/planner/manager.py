@@ -23,10 +23,11 @@ from services.planner.algorithms import Definitive, Predictive
 from services.planner.commit import Committer
 from services.planner.kinematics import GoalCache, build_goal_cache
 from services.planner.motion import InProcessOmpl, MotionPlanner
+from services.planner.person import PersonModel
 from services.planner.reconcile import Reconciler
 from services.planner.sequencing import Sequencer, ready_stage
 from services.planner.state import PolicyState
-from shared.contract.messages import HumanSkeleton, Heatmap, ObjectDetection, RobotState, TrialEvent
+from shared.contract.messages import Heatmap, HumanKeypoints, ObjectDetection, RobotState, TrialEvent
 from shared.runtime.config import Settings
 
 
@@ -47,7 +48,7 @@ class ActionManager:
                                                traverse_offset=(self.cfg.traverse_offset_near, self.cfg.traverse_offset_far))
         self.clock = clock
         self.lock = threading.RLock()
-        self.state = PolicyState(mode=self.cfg.mode)
+        self.state = PolicyState(mode=self.cfg.mode, person=PersonModel(self.cfg.keypoint_hold_s))
         self.reconciler = Reconciler(self.state, self.cfg)
         self.commit = Committer(self.state, settings, self.motion, clock, self.lock)
         self.predictive = Predictive(self.state, self.cfg, self.goals, self.commit)
@@ -95,9 +96,10 @@ class ActionManager:
         with self.lock:
             self.reconciler.on_robot_state(msg)
 
-    def on_skeleton(self, msg: HumanSkeleton) -> None:
+    def on_keypoints(self, msg: HumanKeypoints) -> None:
+        """The person as perception measured them (person.py): their arm and head are obstacles."""
         with self.lock:
-            self.state.skeleton = msg
+            self.state.person.update(msg)
 
     def on_trial_event(self, ev: TrialEvent) -> list[Output]:
         """The simulator's events the planner acts on: ``trajectory_rejected`` (one of ours: drop that
@@ -120,10 +122,11 @@ class ActionManager:
     def on_heatmap(self, msg: Heatmap) -> list[Output]:
         """Algorithm 1 (preemptive mode only)."""
         with self.lock:
-            if self.state.mode != "preemptive":
-                return []
             if msg.p.shape != (self.grid.n, self.grid.m):
                 self.state.count("heatmap_wrong_shape")
+                return []
+            self.state.latest_episode = msg.episode  # in either mode: a definitive action records it
+            if self.state.mode != "preemptive":
                 return []
             pre = self.reconciler.step(msg.t)
             d = self.predictive.on_heatmap(msg)

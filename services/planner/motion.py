@@ -1,7 +1,7 @@
 """One motion = STOMP first, the OMPL fallback when STOMP finds no collision-free trajectory.
 
 `MotionPlanner.plan` returns a uniformly timed joint path (relative times) and how it was found;
-`build_world` turns the latest skeleton and the cubes on the table into the collision `World`;
+`build_world` turns the person's known keypoints and the cubes on the table into the collision `World`;
 `sample` evaluates a committed (absolute-time) trajectory on the curve robot_sim executes, which is
 how a preempting trajectory starts from where the running one will be (position and velocity). No Zenoh in here.
 """
@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +19,6 @@ from services.planner.collision import HumanGeometry, World, cube_obstacles, hum
 from services.planner.ompl_fallback import OmplResult, OmplWorker, smooth_path, solve_rrtconnect
 from services.planner.stomp import Stomp, StompConfig, StompResult, required_duration
 from services.planner.config import PlannerConfig
-from shared.contract.messages import HumanSkeleton
 from shared.workcell.trajectory import JointCurve
 
 
@@ -106,12 +106,13 @@ class MotionPlanner:
         return Motion(path, duration, ok, "ompl", time.perf_counter() - start, "ompl fallback", stomp=res, ompl=ores)
 
 
-def build_world(cfg: PlannerConfig, table_z: float, skeleton: HumanSkeleton | None,
+def build_world(cfg: PlannerConfig, table_z: float, person: Mapping[str, np.ndarray] | None,
                 cubes: np.ndarray | None = None, geometry: HumanGeometry = HumanGeometry()) -> World:
-    """The collision world: table, the person of the latest skeleton, cubes resting on the table."""
+    """The collision world: table, the person of the known keypoints (`PersonModel.at`), cubes
+    resting on the table."""
     world = World(table_z=table_z, table_margin=cfg.table_margin)
-    if skeleton is not None:
-        world = world.with_obstacles(*human_obstacles(skeleton, cfg.human_margin, geometry))
+    if person:
+        world = world.with_obstacles(*human_obstacles(person, cfg.human_margin, geometry))
     if cubes is not None and len(cubes):
         pos, r = cube_obstacles(cubes, cfg.cube_margin)
         world = world.with_obstacles(spheres=pos, sphere_r=r)

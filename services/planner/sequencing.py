@@ -3,7 +3,7 @@
 Once the definitive trajectory has run, the return action (to the bin, gripper opens, back to
 ready); a definitive action or return left pending (blocked first stage, dropped trajectory) is
 decided again; stages blocked by the person (goal in collision) are retried; the rest of the
-running motion is checked against the latest skeleton and replanned around the person when they
+running motion is checked against the person's latest keypoints (person.py) and replanned around the person when they
 moved into it (a ``stop`` trajectory holds the arm where it is when no way around exists; the
 action resumes from there); a predictive motion nothing came of returns to ready. Each of these
 happens at most every ``retry_s`` of sim time.
@@ -82,11 +82,12 @@ class Sequencer:
 
     def _around_person(self, act: Action, t: float) -> Decision | None:
         """A replan of the unfinished stages when the person moved into the rest of the running motion."""
-        if act.trajectory.kind == "stop" or self.s.skeleton is None:
+        person = self.s.person.at(t)
+        if act.trajectory.kind == "stop" or not person:
             return None
         self.s.retry_t = t
         t_from = t + self.cfg.start_latency_s
-        if not self._person_blocks(act, t_from):
+        if not self._person_blocks(act, t_from, person):
             return None
         self.s.count("person_in_path")
         unfinished = [st for st, e in zip(act.stages, act.ends) if e > t_from] + act.remaining
@@ -103,8 +104,8 @@ class Sequencer:
                                                                   dwell_s=self.cfg.drop_s)] + stages
         return self.commit.decide("return", None, stages, t, None, "return" if holding else "return (not holding)")
 
-    def _person_blocks(self, act: Action, t_from: float) -> bool:
-        """Whether the rest of the running trajectory comes closer to the person (latest skeleton)
+    def _person_blocks(self, act: Action, t_from: float, person: dict[str, np.ndarray]) -> bool:
+        """Whether the rest of the running trajectory comes closer to the person (known keypoints)
         than half the safety margin. A path that starts closer already may not get closer still, so
         a person who reached towards the robot does not cause a replanning storm."""
         tr = act.trajectory
@@ -113,7 +114,7 @@ class Sequencer:
             return False
         q0, _ = sample(tr.times, tr.q, t_from)
         path = np.concatenate([q0[None], tr.q[keep]])
-        world = World(table_z=-1e3).with_obstacles(*human_obstacles(self.s.skeleton, 0.5 * self.cfg.human_margin))
+        world = World(table_z=-1e3).with_obstacles(*human_obstacles(person, 0.5 * self.cfg.human_margin))
         c = world.clearance(densify(path, 0.02))
         return bool(c.min() < min(0.0, c[0] - VALID_CLEARANCE))
 

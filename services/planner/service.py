@@ -1,7 +1,7 @@
 """The planner service: a thin Zenoh wrapper around the policy threads (services/planner/runtime.py).
 
-Reads heatmaps, object detections, robot state, the person's skeleton and the trial events the
-manager acts on (rejections of our trajectories, simulator resets); publishes trajectories and
+Reads heatmaps, object detections, the robot's own state, the person's keypoints (as perception
+measured them) and the trial events the manager acts on (rejections of our trajectories, simulator resets); publishes trajectories and
 planner status; answers mode requests. All logic lives in the Zenoh-free cores.
 """
 from __future__ import annotations
@@ -14,7 +14,8 @@ from services.planner.actions import Output
 from services.planner.manager import ActionManager
 from services.planner.runtime import PolicyThreads
 from shared.runtime.bus import Bus
-from shared.contract.messages import HumanSkeleton, Heatmap, ModeRequest, ObjectDetection, Reply, RobotState, TrialEvent
+from shared.contract.messages import (Heatmap, HumanKeypoints, ModeRequest, ObjectDetection, Reply, RobotState,
+                                      TrialEvent)
 from shared.runtime.service import Service
 
 
@@ -31,7 +32,7 @@ class PlannerService(Service):
         self.status_pub = bus.publisher(self.keys.planner_status)
         self.threads = PolicyThreads(self.manager, self._publish)
         bus.subscribe(self.keys.robot_state, RobotState, self.manager.on_robot_state)
-        bus.subscribe(self.keys.skeleton, HumanSkeleton, self.manager.on_skeleton)
+        bus.subscribe(self.keys.keypoints, HumanKeypoints, self.manager.on_keypoints)
         bus.subscribe(self.keys.heatmap, Heatmap, self._on_heatmap)
         bus.subscribe(self.keys.object_detection, ObjectDetection, self.threads.put_detection)
         # trajectory_rejected / sim_reset: the simulator is not executing our plan (any more)

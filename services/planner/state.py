@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.planner.actions import Action, Output
-from shared.contract.messages import HumanSkeleton, PlannerStatus, RobotState
+from services.planner.person import PersonModel
+from shared.contract.messages import PlannerStatus, RobotState
 
 
 @dataclass
@@ -21,7 +22,8 @@ class PolicyState:
     mode: str
     # the latest inputs
     robot: RobotState | None = None
-    skeleton: HumanSkeleton | None = None
+    person: PersonModel = field(default_factory=PersonModel)  # perception's keypoints, held briefly
+    latest_episode: int | None = None  # of the latest heatmap (intent's count of activity episodes)
     # the running action and the decision being planned
     active: Action | None = None
     busy: str | None = None  # the kind of the decision being planned now
@@ -31,7 +33,7 @@ class PolicyState:
     object_pos: np.ndarray | None = None  # the cube being handled, or seen on the table
     object_cell: list[int] | None = None
     handled_pos: np.ndarray | None = None
-    handled_placement: int | None = None
+    handled_episode: int | None = None  # the episode whose cube was handled (algorithms.py)
     # Algorithm 1's hysteresis (algorithms.py)
     armed: bool = True
     candidate: tuple[list[int] | None, int] = (None, 0)
@@ -83,7 +85,7 @@ class PolicyState:
         self.definitive_pending = False
         self.return_pending = False
         self.object_pos = self.object_cell = None
-        self.handled_pos = self.handled_placement = None
+        self.handled_pos = self.handled_episode = None
         self.armed = True
         self.candidate = (None, 0)
         self.last_predictive_t = -np.inf

@@ -29,7 +29,8 @@ class Clock(Message):
 
 
 class RobotState(Message):
-    """``sim/robot/state``: measured arm state at >= 100 Hz."""
+    """``robot/state``: the arm's own joint state at >= 100 Hz, as any robot driver (simulated or real)
+    measures it."""
 
     q: array("<f8", (7,))
     dq: array("<f8", (7,))
@@ -107,13 +108,48 @@ class TrialEvent(Message):
 # =============================================================================================
 # perception
 # =============================================================================================
+#: the keypoints of `HumanKeypoints`, in the order of its ``valid`` mask
+KEYPOINT_NAMES = ("palm", "elbow", "shoulder", "head_pos", "head_normal")
+
+
+class HumanKeypoints(Message):
+    """``perception/human/keypoints``: one measurement of the person, as perception reports it.
+
+    World frame, metres. ``t`` is the sim time the measurement describes (in truth mode the sensing
+    model's latency older than the input that produced it). ``valid`` says, in the order palm, elbow,
+    shoulder, head_pos, head_normal (`KEYPOINT_NAMES`), whether each keypoint was measured; a keypoint not measured (occluded, dropped) is NaN with
+    ``valid[k] = False``, never guessed. ``head_normal`` is a unit vector (the head frame's +x axis).
+    The measurement only: no simulator truth (which side, whether the person holds a cube, which
+    placement).
+    """
+
+    palm: array("<f8", (3,), finite=False)
+    elbow: array("<f8", (3,), finite=False)
+    shoulder: array("<f8", (3,), finite=False)
+    head_pos: array("<f8", (3,), finite=False)
+    head_normal: array("<f8", (3,), finite=False)
+    valid: array("|b1", (5,))
+    frame: int = 0
+
+    def check(self) -> None:
+        for name, ok in zip(KEYPOINT_NAMES, self.valid):
+            if ok and not all_finite(getattr(self, name)):
+                raise SchemaError(f"HumanKeypoints.{name} is marked valid but is not finite")
+        if self.valid[4] and not 0.9 < float(np.linalg.norm(self.head_normal)) < 1.1:
+            raise SchemaError("HumanKeypoints.head_normal is not a unit vector")
+
+    def point(self, name: str) -> np.ndarray | None:
+        """The keypoint ``name`` (one of `KEYPOINT_NAMES`), or None when it was not measured."""
+        return getattr(self, name) if self.valid[KEYPOINT_NAMES.index(name)] else None
+
+
 class Features(Message):
     """``perception/features``: the paper's feature vector for one frame (services/perception/README.md)."""
 
     f: array("<f4", ("K",), finite=False)
     valid: array("|b1", ("K",))
     layout: int = 1
-    placement_id: int | None = None
+    placement_id: int | None = None  # perception leaves it None: it measures, it has no placement truth
     frame: int = 0
 
     def check(self) -> None:
@@ -145,6 +181,9 @@ class Heatmap(Message):
     p_hat: Unit = 0.0
     cell: Cell = msgspec.field(default_factory=lambda: [0, 0])
     placement_id: int | None = None
+    #: intent's own count of the activity episodes it has observed (None: intent does not count them);
+    #: the planner's re-arming after a handled cube keys on it (services/planner/algorithms.py)
+    episode: int | None = None
 
     def check(self) -> None:
         n, m = self.p.shape
@@ -250,7 +289,7 @@ class StopRequest(Message):
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (
-    Clock, RobotState, HumanSkeleton, CameraFrame, ObjectTruth, TrialEvent, Features, ObjectDetection,
-    Heatmap, Trajectory, PlannerStatus, Heartbeat, Reply, StatusRequest, ResetRequest, PlacementRequest,
-    ModeRequest, StopRequest,
+    Clock, RobotState, HumanSkeleton, CameraFrame, ObjectTruth, TrialEvent, HumanKeypoints, Features,
+    ObjectDetection, Heatmap, Trajectory, PlannerStatus, Heartbeat, Reply, StatusRequest, ResetRequest,
+    PlacementRequest, ModeRequest, StopRequest,
 )

@@ -88,15 +88,14 @@ STREAMS: tuple[Stream, ...] = (
     # ---- robot_sim ----
     Stream("clock", "sim/clock", m.Clock, "robot_sim", "stream", "robot-state rate", "sim time and pacing",
            {"any": "the simulation clock"}),
-    Stream("robot_state", "sim/robot/state", m.RobotState, "robot_sim", "stream", "`rates.robot_state_hz` (100)",
-           "measured arm state", {
+    Stream("robot_state", "robot/state", m.RobotState, "robot_sim", "stream", "`rates.robot_state_hz` (100)",
+           "the arm's own joint state (what any robot driver, simulated or real, publishes)", {
                "planner": "where the arm is; whether the simulator executes our trajectory "
                           "(`trajectory_id`, `q`, `stopped_reason`); `holding`",
                "control": "sim time, ready pose"}),
     Stream("skeleton", "sim/human/skeleton", m.HumanSkeleton, "robot_sim", "stream", "`rates.skeleton_hz` (30)",
            "the person's true upper body (any tool may publish it instead)", {
-               "perception": "truth mode (`perception.source = \"truth\"`): degraded by the sensing model",
-               "planner": "the person's arm and head as obstacles (latest message)"}),
+               "perception": "truth mode (`perception.source = \"truth\"`): degraded by the sensing model"}),
     Stream("camera", "sim/camera/{name}", m.CameraFrame, "robot_sim", "stream",
            "`rates.camera_hz` (30) when `sim.cameras`", "RGB-D frames of `base` and `overhead`", {
                "perception": "camera mode keypoints (`sim/camera/base`); cube detection "
@@ -107,10 +106,15 @@ STREAMS: tuple[Stream, ...] = (
                "control": "the true object position (metrics only)"}),
     Stream("trial_events", "trial/events", m.TrialEvent, "robot_sim", "events", "on event",
            "placement events (t0 = human_start, release, grasp, ...)", {
-               "perception": "camera mode: `placement_start` gives the `placement_id`",
                "planner": "`trajectory_rejected` (of our ids), `sim_reset`, `grasp`; the rest is ignored",
                "control": "t0, release, left_ready, grasp, returned_ready, robot_stopped"}),
     # ---- perception ----
+    Stream("keypoints", "perception/human/keypoints", m.HumanKeypoints, "perception", "stream", "input rate",
+           "one per measurement that is not lost (truth mode: after the sensing model, with its noise and "
+           "latency; camera mode: the markers found), stamped with the time it describes; the same "
+           "measurement as the features", {
+               "planner": "the person's arm and head as obstacles (a keypoint not measured: its last "
+                          "measurement for `planner.keypoint_hold_s`)"}),
     Stream("features", "perception/features", m.Features, "perception", "stream", "input rate",
            "one per input frame that is not lost, stamped with the input's `t`",
            {"intent": "every frame"}),

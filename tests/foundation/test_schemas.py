@@ -82,6 +82,9 @@ def messages(draw, cls):
         kwargs.update(ids=[str(i) for i in range(n)], held_by_human=[False] * n, held_by_robot=[False] * n)
     if cls is msgs.Features:
         kwargs["valid"] = kwargs["valid"] & np.isfinite(kwargs["f"])
+    if cls is msgs.HumanKeypoints:
+        n = draw(hnp.arrays(np.float64, 3, elements=st.floats(0.1, 1.0)))
+        kwargs["head_normal"] = n / np.linalg.norm(n)
     return cls(**kwargs)
 
 

@@ -10,7 +10,7 @@ from shared.workcell.geometry import x_axis
 from shared.contract.features import FEATURE_INDEX, FEATURE_NAMES, FEATURE_SIZE, GROUP_SLICE, LAYOUT_VERSION, VELOCITY_SLICE
 from shared.runtime.config import Settings
 from services.perception.config import PerceptionConfig
-from shared.contract.messages import Features
+from shared.contract.messages import Features, HumanKeypoints
 
 
 def _kp(t, palm=(0.9, 0.1, 0.2), head=(1.3, 0.0, 0.5), normal=(-1.0, 0.0, 0.0), **kw):
@@ -136,9 +136,22 @@ def test_time_going_back_starts_the_velocity_history_afresh():
 
 def test_features_are_stamped_with_the_given_input_time_and_carry_the_layout():
     fx = FeatureExtractor.from_settings(Settings())
-    feats = fx.step(_kp(1.0, placement_id=7), stamp=1.033)
-    assert feats.t == 1.033 and feats.layout == LAYOUT_VERSION and feats.placement_id == 7
+    feats = fx.step(_kp(1.0, frame=7), stamp=1.033)
+    assert feats.t == 1.033 and feats.layout == LAYOUT_VERSION and feats.frame == 7
+    assert feats.placement_id is None  # perception measures; it knows no placement
     assert feats.f.dtype == np.float32 and feats.f.shape == (FEATURE_SIZE,)
+
+
+def test_the_keypoints_message_is_the_measurement_with_nan_and_invalid_where_not_measured():
+    kp = _kp(1.5, palm=None, normal=(-2.0, 0.0, 0.0), frame=3).message()
+    assert kp.t == 1.5 and kp.frame == 3
+    assert kp.valid.tolist() == [False, True, True, True, True]
+    assert np.isnan(kp.palm).all() and kp.point("palm") is None
+    np.testing.assert_allclose(kp.point("elbow"), [1.1, 0.15, 0.3])
+    np.testing.assert_allclose(kp.head_normal, [-1.0, 0.0, 0.0])  # unit length
+    assert HumanKeypoints.decode(kp.encode()).valid.tolist() == kp.valid.tolist()
+    bad = _kp(1.5, head=(np.inf, 0.0, 0.0)).message()
+    assert not bad.valid[3]  # a non-finite measurement is not measured
 
 
 def test_the_two_cues_of_the_paper_split_the_position_groups_between_them():

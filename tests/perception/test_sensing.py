@@ -15,7 +15,7 @@ FACING_MINUS_X = Rotation.from_euler("z", 180, degrees=True).as_quat(scalar_firs
 def _sk(t, palm=(0.9, 0.1, 0.2)):
     return HumanSkeleton(t=t, palm=np.array(palm, float), elbow=np.array([1.1, 0.15, 0.3]),
                          shoulder=np.array([1.3, 0.2, 0.5]), head_pos=np.array([1.35, 0.0, 0.6]),
-                         head_quat=FACING_MINUS_X, placement_id=3)
+                         head_quat=FACING_MINUS_X, placement_id=3)  # simulator truth: not passed on
 
 
 def _run(cfg, n=3000, seed=None):
@@ -30,7 +30,7 @@ def test_with_every_effect_off_the_measurement_is_the_truth():
     assert all(kp is not None for kp in out)
     np.testing.assert_allclose(out[-1].palm, [0.9, 0.1, 0.2])
     np.testing.assert_allclose(out[-1].head_normal, [-1, 0, 0], atol=1e-12)
-    assert out[-1].t == 4 / 30 and out[-1].placement_id == 3
+    assert out[-1].t == 4 / 30 and not hasattr(out[-1], "placement_id")
 
 
 def test_keypoint_and_head_noise_have_the_configured_size():

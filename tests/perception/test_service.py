@@ -1,4 +1,5 @@
-"""The perception service over real Zenoh: inputs in, stamped outputs out, bad frames dropped."""
+"""The perception service over real Zenoh: inputs in, stamped outputs out (the person's keypoints and
+features of each measurement, no simulator truth in them), bad frames dropped."""
 import queue
 import threading
 import time
@@ -13,7 +14,7 @@ from shared.runtime.bus import Bus
 from shared.contract.codec import packb
 from shared.runtime.config import Settings
 from shared.workcell.markers import CUBE_SIZE
-from shared.contract.messages import Features, HumanSkeleton, ObjectDetection, StatusRequest
+from shared.contract.messages import Features, HumanKeypoints, HumanSkeleton, ObjectDetection, StatusRequest
 from shared.runtime.service import run_service
 
 QUIET = {"keypoint_noise_m": 0.0, "head_noise_deg": 0.0, "dropout_prob": 0.0, "frame_drop_prob": 0.0,
@@ -59,6 +60,7 @@ def test_a_corrupt_or_truncated_skeleton_is_dropped_and_counted_and_the_next_goo
     cfg = _with_source(settings, "truth")
     with _Running(cfg) as svc, Bus(settings, "tester") as bus:
         out = bus.subscribe_queue(bus.keys.features, Features)
+        kps = bus.subscribe_queue(bus.keys.keypoints, HumanKeypoints)
         time.sleep(0.5)
         bus.publish(bus.keys.skeleton, _sk(1.0))
         first = _get(out)
@@ -72,12 +74,27 @@ def test_a_corrupt_or_truncated_skeleton_is_dropped_and_counted_and_the_next_goo
         assert (first.t, second.t) == (1.0, 1.1)
         assert second.layout == LAYOUT_VERSION and second.f.shape == (FEATURE_SIZE,)
         np.testing.assert_allclose(second.f[0:3], [0.9, 0.1, 0.2], atol=1e-6)
-        assert second.placement_id == 4
+        assert second.placement_id is None  # the skeleton's placement is simulator truth: not forwarded
+        assert [_get(kps).t, _get(kps).t] == [1.0, 1.1]  # one measurement each, as the features
         reply = bus.request(bus.keys.status("perception"), StatusRequest(t=0.0))
         assert reply.ok and reply.data["counters"]["dropped"] == 3
         assert svc.counters.get("features") == 2
         with pytest.raises(queue.Empty):
             out.get(timeout=0.3)  # nothing was made up for the bad payloads
+        with pytest.raises(queue.Empty):
+            kps.get(timeout=0.1)
+
+
+def test_truth_mode_keypoints_are_the_sensed_measurement_with_its_latency_and_dropouts(settings):
+    cfg = _with_source(settings, "truth", latency_s=0.1, dropout_prob=1.0)  # every keypoint drops out
+    with _Running(cfg), Bus(settings, "tester") as bus:
+        kps = bus.subscribe_queue(bus.keys.keypoints, HumanKeypoints)
+        time.sleep(0.5)
+        for k in range(5):
+            bus.publish(bus.keys.skeleton, _sk(1.0 + k / 20))
+        got = _get(kps)
+        assert got.t == pytest.approx(1.0)  # the input of 1.1 brought the measurement of 1.0
+        assert not got.valid.any() and np.isnan(got.palm).all()
 
 
 def test_camera_mode_publishes_features_and_object_events_stamped_with_the_frame_time(settings):
@@ -97,12 +114,16 @@ def test_camera_mode_publishes_features_and_object_events_stamped_with_the_frame
         sc.close()
     with _Running(cfg), Bus(settings, "tester") as bus:
         feats = bus.subscribe_queue(bus.keys.features, Features)
+        kps = bus.subscribe_queue(bus.keys.keypoints, HumanKeypoints)
         objs = bus.subscribe_queue(bus.keys.object_detection, ObjectDetection)
         time.sleep(0.5)
         base.t = 3.25
         bus.publish(bus.keys.camera("base"), base)
         got = _get(feats)
-        assert got.t == 3.25 and got.valid[:17].all()
+        assert got.t == 3.25 and got.valid[:17].all() and got.placement_id is None
+        kp = _get(kps)
+        assert kp.t == 3.25 and kp.valid.all()
+        np.testing.assert_allclose(kp.palm, [0.85, 0.1, 0.12], atol=0.01)
         truncated = over.encode()
         bus.session.put(bus.keys.camera("overhead"), truncated[: len(truncated) - 1000])
         events = []

@@ -2,7 +2,8 @@
 
 The lockstep harness (studies/lockstep.py) runs the simulator and the planner core; perception and
 intent are oracles built from the simulator's truth, so this tests the planner and its contract with
-robot_sim, not prediction: the heatmap names the true cell with p_hat rising over the reach; the
+robot_sim, not prediction: the person's keypoints are the true skeleton's (the planner's obstacles),
+the heatmap names the true cell with p_hat rising over the reach; the
 detection fires 0.1 s after the cube rests on the table. Outputs take effect at their ``available_t``
 (the latency charge); the oracles cost no sim time. The simulator's trial events reach the planner
 first in each step, as the service subscribes to them (``tell_planner``).
@@ -13,12 +14,14 @@ import numpy as np
 import pytest
 
 from shared.contract.features import FEATURE_SIZE
+from services.perception.pipeline import Perceived
 from services.robot_sim.sim import Simulator
 from shared.contract.messages import Features, Heatmap, ObjectDetection
 from shared.runtime.config import Settings
 from shared.workcell import arm
 from shared.workcell.markers import CUBE_SIZE
 from studies.lockstep import Lockstep
+from tests.planner.conftest import keypoints_of
 
 NO_IRREGULARITIES = {"hesitate": False, "change": False, "distract": False}
 
@@ -35,10 +38,11 @@ class Truth:
         self.plan, self.cell = plan, tuple(cell)
         self.resting_since, self.detected = None, False
 
-    def features(self, sk) -> Features:
-        """One frame per skeleton, stamped with its t (the intent oracle needs nothing else)."""
-        return Features(t=sk.t, f=np.full(FEATURE_SIZE, np.nan, np.float32), valid=np.zeros(FEATURE_SIZE, bool),
-                        placement_id=sk.placement_id)
+    def features(self, sk) -> Perceived:
+        """One measurement per skeleton: its exact keypoints, and an empty frame stamped with its t
+        (the intent oracle needs nothing else)."""
+        return Perceived(keypoints_of(sk), Features(t=sk.t, f=np.full(FEATURE_SIZE, np.nan, np.float32),
+                                                    valid=np.zeros(FEATURE_SIZE, bool)))
 
     def intent(self, feat: Features) -> Heatmap | None:
         plan = self.plan

@@ -14,13 +14,14 @@ from services.robot_sim import executor
 from shared.workcell import arm
 from shared.runtime.config import Settings
 from shared.contract.messages import Heatmap, ObjectDetection, RobotState
+from services.planner.person import points_of
 from tests.planner.conftest import reaching_person
 
 
-def heatmap(t, cell, p_hat, shape=(5, 10), placement_id=None):
+def heatmap(t, cell, p_hat, shape=(5, 10), episode=None):
     p = np.zeros(shape, np.float32)
     p[tuple(cell)] = p_hat
-    return Heatmap(t=t, p=p, p_bar=p, p_hat=p_hat, cell=list(cell), placement_id=placement_id)
+    return Heatmap(t=t, p=p, p_bar=p, p_hat=p_hat, cell=list(cell), episode=episode)
 
 
 def detection(settings, t, cell, event="detected"):
@@ -156,11 +157,11 @@ def test_after_the_grasp_the_arm_drops_the_cube_in_the_bin_and_returns_to_ready(
 def test_the_grasp_waits_while_the_persons_hand_is_on_the_cube(goals):
     m, s = make_manager(goals)
     x, y = s.grid.cell_center(2, 4)
-    m.on_skeleton(reaching_person(palm=(x + 0.03, y, 0.06), elbow=(x + 0.28, y - 0.05, 0.15)))
+    m.on_keypoints(reaching_person(palm=(x + 0.03, y, 0.06), elbow=(x + 0.28, y - 0.05, 0.15), t=1.0))
     outs = m.on_detection(detection(s, 1.0, (2, 4)))
     assert trajectories(outs) == [] or "pregrasp" not in trajectories(outs)[0].stage
     assert "blocked" in outs[0].status.note
-    m.on_skeleton(reaching_person(palm=(x + 0.35, y, 0.25), elbow=(x + 0.5, y - 0.05, 0.2)))  # hand withdrawn
+    m.on_keypoints(reaching_person(palm=(x + 0.35, y, 0.25), elbow=(x + 0.5, y - 0.05, 0.2), t=1.02))  # withdrawn
     later = []
     for k in range(1, 20):
         later += trajectories(m.tick(1.0 + 0.05 * k))
@@ -206,26 +207,27 @@ def test_the_two_policy_threads_share_one_manager(goals):
     assert kinds[:2] == ["predictive", "definitive"]
 
 
-def _person_on_path(traj, t):
-    """A hand and forearm right under the TCP path of ``traj`` at time t (palm 6 cm below the TCP)."""
+def _person_on_path(traj, t, measured_t):
+    """A hand and forearm right under the TCP path of ``traj`` at time t (palm 6 cm below the TCP),
+    measured at ``measured_t``."""
     q, _ = sample(traj.times, traj.q, t)
     _, p = tcp_pose(q)
     palm = p + np.array([0.0, 0.0, -0.06])
     return reaching_person(palm=tuple(palm), elbow=tuple(palm + [0.25, 0.0, 0.02]),
-                           shoulder=tuple(palm + [0.45, -0.1, 0.25]))
+                           shoulder=tuple(palm + [0.45, -0.1, 0.25]), t=measured_t)
 
 
 def test_a_person_moving_into_the_running_motion_gets_a_replan_around_them(goals):
     m, s = make_manager(goals)
     (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (4, 9), 0.6)))
     t_check = pred.times[0] + 0.2 * (pred.times[-1] - pred.times[0])
-    sk = _person_on_path(pred, pred.times[0] + 0.5 * (pred.times[-1] - pred.times[0]))
-    m.on_skeleton(sk)
+    sk = _person_on_path(pred, pred.times[0] + 0.5 * (pred.times[-1] - pred.times[0]), t_check)
+    m.on_keypoints(sk)
     outs = m.tick(t_check)
     (new,) = trajectories(outs)
     assert "person in the path" in outs[0].status.note
     from services.planner.collision import World, human_obstacles
-    world = World(table_z=0.0).with_obstacles(*human_obstacles(sk, 0.5 * s.planner.human_margin))
+    world = World(table_z=0.0).with_obstacles(*human_obstacles(points_of(sk), 0.5 * s.planner.human_margin))
     keep = pred.times > new.times[0]
     assert not world.path_valid(pred.q[keep], min_clearance=0.0)  # the old motion would have hit them
     assert new.kind == "predictive" and world.path_valid(new.q, min_clearance=0.0)
@@ -241,13 +243,13 @@ def test_the_arm_holds_when_the_person_blocks_the_goal_and_resumes_when_they_lea
     (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (2, 5), 0.6)))
     t_check = pred.times[0] + 0.3 * (pred.times[-1] - pred.times[0])
     x, y = s.grid.cell_center(2, 5)
-    m.on_skeleton(reaching_person(palm=(x, y, 0.12), elbow=(x + 0.25, y, 0.15)))  # hand under the goal pose
+    m.on_keypoints(reaching_person(palm=(x, y, 0.12), elbow=(x + 0.25, y, 0.15), t=t_check))  # under the goal
     outs = m.tick(t_check)
     (hold,) = trajectories(outs)
     assert hold.kind == "stop" and hold.stage == "hold"
     q_then, _ = sample(pred.times, pred.q, hold.times[0])
     np.testing.assert_allclose(hold.q[0], q_then)
-    m.on_skeleton(reaching_person())  # the hand leaves
+    m.on_keypoints(reaching_person(t=t_check + 0.05))  # the hand leaves
     later = []
     for k in range(1, 10):
         later += trajectories(m.tick(t_check + 0.1 * k))
@@ -303,12 +305,12 @@ def _pick_and_return(m, s, cell, t):
 
 def test_confident_heatmaps_start_no_predictive_action_while_the_cube_is_handled(goals):
     m, s = make_manager(goals)
-    m.on_skeleton(reaching_person(palm=(1.0, -0.2, 0.3), elbow=(1.1, -0.25, 0.3), shoulder=(1.2, -0.3, 0.45)))
+    m.on_keypoints(reaching_person(palm=(1.0, -0.2, 0.3), elbow=(1.1, -0.25, 0.3), shoulder=(1.2, -0.3, 0.45), t=1.0))
     (defi,) = trajectories(m.on_detection(detection(s, 1.0, (2, 4))))
-    stale = []  # the intent service's stale hidden state: confident, of a new placement (re-arms), anywhere
+    stale = []  # the intent service's stale hidden state: confident, of a new episode (re-arms), anywhere
     for k in range(10):
         t = 1.0 + 0.1 * k
-        stale += trajectories(m.on_heatmap(heatmap(t, (2, 4) if k % 2 else (4, 9), 0.95, placement_id=7)))
+        stale += trajectories(m.on_heatmap(heatmap(t, (2, 4) if k % 2 else (4, 9), 0.95, episode=7)))
     assert stale == []  # picking
     t_grasp = defi.times[-1]
     m.on_robot_state(RobotState(t=t_grasp, q=defi.q[-1], dq=np.zeros(7), gripper=0.0, holding=True))
@@ -318,14 +320,14 @@ def test_confident_heatmaps_start_no_predictive_action_while_the_cube_is_handled
     (ret,) = trajectories(m.tick(t_grasp + 0.01))
     assert ret.kind == "return"
     for t in np.arange(ret.times[0], ret.times[-1] - 0.05, 0.2):
-        stale += trajectories(m.on_heatmap(heatmap(t, (2, 4), 0.95, placement_id=8)))
+        stale += trajectories(m.on_heatmap(heatmap(t, (2, 4), 0.95, episode=8)))
         stale += trajectories(m.tick(t))
     assert [tr.kind for tr in stale if tr.kind == "predictive"] == []  # on the way to the bin and to ready
     m.on_robot_state(RobotState(t=ret.times[-1], q=arm.READY_Q, dq=np.zeros(7), gripper=1.0, holding=False))
     (idle,) = m.tick(ret.times[-1] + 0.01)
     assert idle.status.note == "at ready"
     # back at ready with the cube gone: a predictive action to the cell it just emptied is fine
-    (pred,) = trajectories(m.on_heatmap(heatmap(ret.times[-1] + 0.1, (2, 4), 0.95, placement_id=9)))
+    (pred,) = trajectories(m.on_heatmap(heatmap(ret.times[-1] + 0.1, (2, 4), 0.95, episode=9)))
     assert pred.kind == "predictive" and pred.goal_cell == [2, 4]
 
 

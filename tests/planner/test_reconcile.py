@@ -151,7 +151,7 @@ def _held_on_the_way(goals):
     (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (2, 5), 0.6)))
     t_check = pred.times[0] + 0.3 * (pred.times[-1] - pred.times[0])
     x, y = s.grid.cell_center(2, 5)
-    m.on_skeleton(reaching_person(palm=(x, y, 0.12), elbow=(x + 0.25, y, 0.15)))
+    m.on_keypoints(reaching_person(palm=(x, y, 0.12), elbow=(x + 0.25, y, 0.15), t=t_check))
     (hold,) = trajectories(m.tick(t_check))
     return m, pred, hold, t_check
 
@@ -171,7 +171,7 @@ def test_after_a_hold_the_motion_resumes_from_where_the_arm_came_to_rest(goals):
     _, v = sample(pred.times, pred.q, hold.times[0])
     q_rest = hold.q[0] + 0.1 * v / np.abs(v).max()
     m.on_robot_state(RobotState(t=t_check + 0.3, q=q_rest, dq=np.zeros(7), stopped_reason=f"stop trajectory {hold.id}"))
-    m.on_skeleton(reaching_person())  # the hand leaves
+    m.on_keypoints(reaching_person(t=t_check + 0.3))  # the hand leaves
     later = []
     for k in range(1, 10):
         later += trajectories(m.tick(t_check + 0.3 + 0.1 * k))

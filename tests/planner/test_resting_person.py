@@ -10,9 +10,11 @@ import pytest
 from services.planner.collision import VALID_CLEARANCE
 from services.planner.kinematics import build_goal_cache
 from services.planner.motion import build_world
+from services.planner.person import PersonModel
 from services.robot_sim.person import Person
 from services.robot_sim.world import layout_for
 from shared.runtime.config import Settings
+from tests.planner.conftest import keypoints_of
 
 
 @pytest.mark.parametrize("participants", [range(0, 100), range(100, 200)], ids=["0-99", "100-199"])
@@ -25,9 +27,10 @@ def test_every_cell_can_be_grasped_beside_any_resting_participant(participants):
         person = Person(grid, layout_for(settings), participant_seed=seed)
         pose = person.pose(0.0)
         assert person.phase(0.0) == "rest"
-        skeleton = pose.skeleton(0.0, person.style.side)
+        measured = PersonModel()
+        measured.update(keypoints_of(pose.skeleton(0.0, person.style.side)))  # every keypoint measured exactly
         # as the planner builds it for the grasp stages: the person, the table, no cube
-        world = build_world(settings.planner, grid.table_z, skeleton, None)
+        world = build_world(settings.planner, grid.table_z, measured.at(0.0), None)
         world.table_margin = -VALID_CLEARANCE
         blocked += [(seed, (i, j), name) for i in range(grid.n) for j in range(grid.m)
                     for name in ("pregrasp", "grasp") if not world.is_valid(goals.goal(name, (i, j)))]

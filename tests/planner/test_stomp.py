@@ -7,11 +7,12 @@ from studies.traversal import free_traversal_cells, traversal_queries
 from services.planner.collision import World, human_obstacles
 from services.planner.stomp import Stomp, StompConfig, quintic_seed
 from shared.workcell import arm
+from services.planner.person import points_of
 from tests.planner.conftest import reaching_person
 
 
 def test_stomp_solves_100_random_traversals_around_a_persons_arm(goals):
-    world = World(table_z=0.0).with_obstacles(*human_obstacles(reaching_person(), 0.03))
+    world = World(table_z=0.0).with_obstacles(*human_obstacles(points_of(reaching_person()), 0.03))
     assert len(free_traversal_cells(goals, world)) < 50  # the arm really blocks some cells' traversal poses
     stomp = Stomp(StompConfig(time_budget_s=None), seed=1)
     seeds_in_collision = 0
@@ -40,7 +41,7 @@ def test_a_valid_seed_is_returned_as_is(goals):
 
 
 def test_start_and_goal_stay_pinned_and_start_velocity_is_kept(goals):
-    world = World(table_z=0.0).with_obstacles(*human_obstacles(reaching_person(), 0.03))
+    world = World(table_z=0.0).with_obstacles(*human_obstacles(points_of(reaching_person()), 0.03))
     q0, qg = goals.goal("traverse", (4, 0)), goals.goal("traverse", (4, 9))
     v0 = 0.3 * np.sign(qg - q0) * arm.MAX_VELOCITY * 0.5
     res = Stomp(StompConfig(time_budget_s=None), seed=2).solve(world, q0, qg, v0=v0)
@@ -59,6 +60,6 @@ def test_noise_is_smooth_and_the_update_never_raises_the_cost(goals):
     z = np.random.default_rng(0).standard_normal((len(stomp.free), 200))
     eps = stomp.noise_chol @ z
     assert np.abs(np.diff(eps, 2, axis=0)).mean() < 0.3 * np.abs(eps).mean()  # white noise: ~2.4
-    world = World(table_z=0.0).with_obstacles(*human_obstacles(reaching_person(), 0.03))
+    world = World(table_z=0.0).with_obstacles(*human_obstacles(points_of(reaching_person()), 0.03))
     res = stomp.solve(world, goals.goal("traverse", (4, 0)), goals.goal("traverse", (4, 9)))
     assert all(b <= a for a, b in zip(res.history, res.history[1:]))
