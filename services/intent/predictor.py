@@ -124,4 +124,4 @@ class IntentPredictor:
         p_bar, p_hat, cell = self.history.push(p)
         self.frames += 1
         return Heatmap(t=msg.t, p=p, p_bar=p_bar.astype(np.float32), p_hat=float(np.clip(p_hat, 0.0, 1.0)),
-                       cell=[cell[0], cell[1]])
+                       cell=[cell[0], cell[1]], episode=self.episode)

@@ -149,7 +149,6 @@ class Features(Message):
     f: array("<f4", ("K",), finite=False)
     valid: array("|b1", ("K",))
     layout: int = 1
-    placement_id: int | None = None  # perception leaves it None: it measures, it has no placement truth
     frame: int = 0
 
     def check(self) -> None:
@@ -180,9 +179,9 @@ class Heatmap(Message):
     p_bar: array("<f4", ("n", "m"))
     p_hat: Unit = 0.0
     cell: Cell = msgspec.field(default_factory=lambda: [0, 0])
-    placement_id: int | None = None
-    #: intent's own count of the activity episodes it has observed (None: intent does not count them);
-    #: the planner's re-arming after a handled cube keys on it (services/planner/algorithms.py)
+    #: intent's own count of the activity episodes it has observed (each of its resets begins one;
+    #: None: a source that does not count them); the planner's re-arming after a handled cube keys on it
+    #: (services/planner/algorithms.py)
     episode: int | None = None
 
     def check(self) -> None:

@@ -9,8 +9,9 @@ each placement (its cell and the times of its events) is kept beside the frames,
 the evaluation only.
 
 The participants of a set are drawn from the simulated population (services/robot_sim/person_style.py)
-by their families (`PersonStyle.families`): ``CORE`` is the part of the population the model is
-trained on; each of ``HELD_OUT`` changes one dimension to a part that training never sees.
+restricted to families (`PersonStyle.draw(seed, within=...)`, `PersonStyle.families`): ``CORE`` is
+the part of the population the model is trained on; each of ``HELD_OUT`` moves one dimension to a
+part that training never sees.
 
     python -m studies.intent.sessions --set train --out var/intent/sessions/train_5x10.npz
 """
@@ -29,11 +30,13 @@ import numpy as np
 from tqdm import tqdm
 
 from shared.runtime.config import Settings
+from services.robot_sim.person_style import RESTS, PersonStyle
 from studies.lockstep import Lockstep
 from studies.person import PersonSource
 
 GENERATOR_VERSION = 1
-#: the family labels training sees; every other value of these dimensions is held out
+#: the family labels training sees (`PersonStyle.families`); every other label of these dimensions is
+#: held out (the gaze family, eyes or head, is not: both are trained on)
 CORE: dict[str, tuple[str, ...]] = {
     "stature": ("mid",), "side": ("right",), "rest": ("table", "lap", "holding"), "reach": ("minjerk",),
 }
@@ -44,8 +47,9 @@ HELD_OUT: dict[str, dict[str, tuple[str, ...]]] = {
     "hovering rests": {"rest": ("hover", "hover_grid")},
     "skewed reaches": {"reach": ("skewed",)},
 }
-#: every rest style of the population (services/robot_sim/person_style.py)
-REST_STYLES = ("table", "hover", "hover_grid", "lap", "holding")
+#: every rest style of the population, each as likely as another when a set asks for several
+REST_STYLES = RESTS
+EVEN_RESTS = {style: 1.0 for style in RESTS}
 #: the code a recorded session depends on; a cached set recorded with other code is recorded again
 SOURCES = ("services/robot_sim", "services/perception", "shared/contract/features.py", "shared/workcell",
            "studies/intent/sessions.py", "studies/lockstep.py", "studies/person.py")
@@ -65,7 +69,7 @@ def source_fingerprint() -> str:
 
 @dataclass(frozen=True)
 class SetSpec:
-    """A set of sessions: who (families, a seed base for the participants), how many, how long."""
+    """A set of sessions: who (the families they are drawn within, a seed base), how many, how long."""
 
     participants: int
     placements: int  # per session
@@ -92,23 +96,12 @@ SETS: dict[str, SetSpec] = {
 }
 
 
-def participant_families(seed: int) -> dict[str, str]:
-    from services.robot_sim.person_style import PersonStyle
-
-    return PersonStyle.draw(seed).families()
-
-
-def draw_participants(spec: SetSpec) -> list[int]:
-    """Participant seeds of the set: the first seeds from ``spec.seed * 100_000`` in the families."""
-    out, seed = [], spec.seed * 100_000
-    while len(out) < spec.participants:
-        fam = participant_families(seed) if spec.families else {}
-        if all(fam[dim] in allowed for dim, allowed in spec.families.items()):
-            out.append(seed)
-        seed += 1
-        if seed - spec.seed * 100_000 > 200 * spec.participants + 1000:
-            raise ValueError(f"the population has (almost) nobody in the families {spec.families}")
-    return out
+def draw_participants(spec: SetSpec) -> list[tuple[int, PersonStyle]]:
+    """(seed, style) of each participant of the set: seeds from ``spec.seed * 100_000``, each drawn
+    within the set's families (rest styles evenly, so a rare style is not rare here)."""
+    base = spec.seed * 100_000
+    return [(base + k, PersonStyle.draw(base + k, within=spec.families or None, rest_weights=EVEN_RESTS))
+            for k in range(spec.participants)]
 
 
 @dataclass
@@ -176,14 +169,14 @@ class SessionSet:
 
 def record_session(settings: Settings, participant_seed: int, placements: list[tuple[int, int]],
                    rests: list[float], final_rest: float, sensing_seed: int, t_begin: float = 5.0,
-                   perception: Any = None) -> dict[str, Any]:
+                   perception: Any = None, style: PersonStyle | None = None) -> dict[str, Any]:
     """One participant's session: ``rests[k]`` seconds of rest, then placement k into ``placements[k]``,
     then ``final_rest``. Returns the feature frames and each placement's truth."""
     from services.perception.pipeline import PerceptionCore
 
     perception = perception or PerceptionCore(settings)
     perception.reset(seed=sensing_seed)
-    person = PersonSource(settings, participant_seed, t=t_begin)
+    person = PersonSource(settings, participant_seed, style=style.to_dict() if style else None, t=t_begin)
     harness = Lockstep(settings, person, features=perception.on_skeleton, detection=None, intent=None, planner=None)
     frames: list[Any] = []
     times: list[list[float]] = []
@@ -211,18 +204,19 @@ def generate(spec: SetSpec, settings: Settings | None = None, progress: bool = T
     perception = PerceptionCore(settings)
     people = draw_participants(spec)
     sessions = []
-    for participant in tqdm(people, desc="recording sessions", disable=not progress, file=sys.stderr, leave=False):
+    for participant, style in tqdm(people, desc="recording sessions", disable=not progress, file=sys.stderr,
+                                   leave=False):
         cells = [(int(rng.integers(g.n)), int(rng.integers(g.m))) for _ in range(spec.placements)]
         rests = [float(rng.uniform(*spec.rest_s)) for _ in cells]
         sessions.append(record_session(settings, participant, cells, rests, float(rng.uniform(*spec.final_rest_s)),
                                        sensing_seed=int(rng.integers(2**31)), t_begin=float(rng.uniform(5.0, 30.0)),
-                                       perception=perception))
+                                       perception=perception, style=style))
     from shared.contract.features import FEATURE_NAMES, LAYOUT_VERSION
 
     lengths = [len(s["f"]) for s in sessions]
     meta = {"generator": "studies.intent.sessions", "version": GENERATOR_VERSION, "seed": spec.seed,
             "sources": source_fingerprint(), "families_spec": {k: list(v) for k, v in spec.families.items()},
-            "families": [participant_families(s["participant"]) if spec.families else {} for s in sessions],
+            "families": [style.families() for _, style in people],
             "layout": LAYOUT_VERSION, "feature_names": list(FEATURE_NAMES), "skeleton_hz": settings.rates.skeleton_hz}
     grid = {"n": g.n, "m": g.m, "cell": g.cell, "x0": g.x0, "y_center": g.y_center, "table_z": g.table_z}
     return SessionSet(

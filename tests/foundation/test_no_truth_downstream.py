@@ -46,5 +46,5 @@ def test_perception_passes_on_no_placement_id_of_the_skeleton_it_senses():
                          shoulder=np.array([1.3, 0.2, 0.5]), head_pos=np.array([1.35, 0.0, 0.6]),
                          head_quat=np.array([0.0, 0.0, 0.0, 1.0]), placement_id=5)
     out = core.perceive_skeleton(sk)
-    assert out.features.placement_id is None
+    assert "placement_id" not in out.features.__struct_fields__
     np.testing.assert_allclose(out.keypoints.palm, sk.palm)

@@ -32,11 +32,13 @@ def test_simulator_to_perception_to_intent_predicts_the_placed_cell_before_relea
     finally:
         harness.close()
     intent = harness.predictor
-    # every feature frame (each answering a skeleton) got its heatmap, stamped with the frame's t and
-    # placement; only the last one may still be in flight (delayed by its inference time)
+    # every feature frame (each answering a skeleton) got its heatmap, stamped with the frame's t;
+    # only the last one may still be in flight (delayed by its inference time)
     assert intent.skipped == 0 and "no_heatmaps" not in harness.counters
     assert set(f.t for f in features) <= set(skeletons)
     assert len(features) - 1 <= len(heatmaps) <= len(features)
-    assert [(h.t, h.placement_id) for h in heatmaps] == [(f.t, f.placement_id) for f in features[:len(heatmaps)]]
-    assert intent.resets - intent.rest_resets == 3  # one per placement (the stream has no gaps), plus rests
+    assert [h.t for h in heatmaps] == [f.t for f in features[:len(heatmaps)]]
+    # nothing tells intent where a placement begins: it resets at the start and when the person rests
+    assert intent.resets - intent.rest_resets == 1 and intent.rest_resets >= 3
+    assert [h.episode for h in heatmaps] == sorted(h.episode for h in heatmaps)
     assert sum(hits) >= 2, hits

@@ -41,15 +41,13 @@ def test_one_heatmap_per_frame_stamped_with_its_t_equal_to_whole_session_inferen
     Heatmap.decode(last.encode())  # valid on the wire
 
 
-def test_a_placement_id_in_the_frames_is_not_a_reset_nothing_tells_intent_where_a_placement_begins(small_checkpoint):
+def test_every_heatmap_carries_the_episode_begun_by_the_last_reset(small_checkpoint):
     ckpt, _, ds = small_checkpoint
-    settings = Settings(intent={"rest_window_s": 1e6})
+    pred = IntentPredictor(Settings(intent={"gap_reset_s": 0.5}), ckpt)
     msgs = frames(ds, 1)
-    a, b = IntentPredictor(settings, ckpt), IntentPredictor(settings, ckpt)
-    out_a = [a.step(m) for m in msgs]
-    out_b = [b.step(Features(t=m.t, f=m.f, valid=m.valid, layout=1, placement_id=k // 40)) for k, m in enumerate(msgs)]
-    np.testing.assert_allclose(np.stack([h.p_bar for h in out_a]), np.stack([h.p_bar for h in out_b]))
-    assert a.resets == b.resets == 1
+    first = [pred.step(m) for m in msgs[:20]]
+    later = [pred.step(Features(t=m.t + 5.0, f=m.f, valid=m.valid, layout=1)) for m in msgs[20:40]]  # after a gap
+    assert {h.episode for h in first} == {1} and {h.episode for h in later} == {2}
 
 
 def test_a_gap_resets_the_model_and_starts_an_episode_time_going_back_also_forgets_the_person(small_checkpoint):

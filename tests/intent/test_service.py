@@ -47,7 +47,7 @@ def test_every_feature_frame_gets_one_heatmap_stamped_with_its_t_despite_malform
         pub = bus.publisher(bus.keys.features)
         sent = []
         for k, (t, f, v) in enumerate(zip(ds.t[sl], ds.f[sl], ds.valid[sl])):
-            pub.put(Features(t=float(t), f=f, valid=v, placement_id=1, frame=k))
+            pub.put(Features(t=float(t), f=f, valid=v, frame=k))
             sent.append(float(t))
             if k == 3:
                 bus.session.put(bus.keys.features, b"\x93garbage")  # not msgpack
@@ -64,7 +64,7 @@ def test_every_feature_frame_gets_one_heatmap_stamped_with_its_t_despite_malform
         time.sleep(0.3)
         assert got.empty()  # nothing extra (no heatmap for the bad frames)
         assert [h.t for h in received] == sent
-        assert all(h.p.shape == (5, 10) and h.placement_id == 1 for h in received)
+        assert all(h.p.shape == (5, 10) and h.episode >= 1 for h in received)
         status = wait_status(bus)
         assert status.ok
         assert status.data["counters"]["dropped"] == 2

@@ -138,7 +138,7 @@ def test_features_are_stamped_with_the_given_input_time_and_carry_the_layout():
     fx = FeatureExtractor.from_settings(Settings())
     feats = fx.step(_kp(1.0, frame=7), stamp=1.033)
     assert feats.t == 1.033 and feats.layout == LAYOUT_VERSION and feats.frame == 7
-    assert feats.placement_id is None  # perception measures; it knows no placement
+    assert "placement_id" not in feats.__struct_fields__  # perception measures; it knows no placement
     assert feats.f.dtype == np.float32 and feats.f.shape == (FEATURE_SIZE,)
 
 

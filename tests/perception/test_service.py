@@ -74,7 +74,7 @@ def test_a_corrupt_or_truncated_skeleton_is_dropped_and_counted_and_the_next_goo
         assert (first.t, second.t) == (1.0, 1.1)
         assert second.layout == LAYOUT_VERSION and second.f.shape == (FEATURE_SIZE,)
         np.testing.assert_allclose(second.f[0:3], [0.9, 0.1, 0.2], atol=1e-6)
-        assert second.placement_id is None  # the skeleton's placement is simulator truth: not forwarded
+        assert "placement_id" not in second.__struct_fields__  # the skeleton's placement is simulator truth: not forwarded
         assert [_get(kps).t, _get(kps).t] == [1.0, 1.1]  # one measurement each, as the features
         reply = bus.request(bus.keys.status("perception"), StatusRequest(t=0.0))
         assert reply.ok and reply.data["counters"]["dropped"] == 3
@@ -120,7 +120,7 @@ def test_camera_mode_publishes_features_and_object_events_stamped_with_the_frame
         base.t = 3.25
         bus.publish(bus.keys.camera("base"), base)
         got = _get(feats)
-        assert got.t == 3.25 and got.valid[:17].all() and got.placement_id is None
+        assert got.t == 3.25 and got.valid[:17].all() and "placement_id" not in got.__struct_fields__
         kp = _get(kps)
         assert kp.t == 3.25 and kp.valid.all()
         np.testing.assert_allclose(kp.palm, [0.85, 0.1, 0.12], atol=0.01)

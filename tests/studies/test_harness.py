@@ -28,7 +28,7 @@ def test_heatmaps_arrive_a_fixed_intent_latency_after_their_frame_and_in_order()
 
     def oracle(feat):
         return Heatmap(t=feat.t, p=np.zeros((n, m), np.float32), p_bar=np.zeros((n, m), np.float32), p_hat=0.0,
-                       cell=[0, 0], placement_id=feat.placement_id)
+                       cell=[0, 0])
 
     person = PersonSource(settings, participant_seed=3, placement_id=1)
     harness = Lockstep(settings, person, features=perception.on_skeleton, detection=None, intent=oracle,
