@@ -1,8 +1,11 @@
-"""The person in MjSpec: mocap bodies for the segments `person.PersonPose` drives, and the body's sizes.
+"""The person in MjSpec: mocap bodies for the segments `person.PersonPose` drives, sized per participant.
 
 The active arm wears the skeleton markers (shared/workcell/markers.py) and finger shells that hide the
-held cube; the resting arm has none. Limbs are thinner than the markers so the markers show; forearms
-and hands wear dark gloves. Nothing here collides.
+held cube; the resting arm has none. Each marker sits at the origin of the body whose frame starts at
+its keypoint (shoulder: upper arm, elbow: forearm, palm: hand), so it lies on the skeleton for any
+body size; `fit_body` resizes the limbs and torso to a participant's segment lengths at run time
+(the model is built once per simulator). Limbs are thinner than the markers so the markers show;
+forearms and hands wear dark gloves. Nothing here collides.
 """
 from __future__ import annotations
 
@@ -18,8 +21,9 @@ from services.robot_sim.mjcf import BOX, CAPSULE, NO_COLLISION, SPHERE, geom
 if TYPE_CHECKING:
     from .world import Layout
 
-UPPER_ARM = 0.30  # shoulder to elbow, metres (adult mean ~0.30-0.33)
-FOREARM = 0.33  # elbow to palm centre
+UPPER_ARM = 0.30  # shoulder to elbow, metres, as built (fit_body sets each participant's)
+FOREARM = 0.33  # elbow to palm centre, as built
+SPINE = 0.50  # hip to the shoulder line, as built
 LIMB_RADIUS = 0.016  # thinner than the 2 cm markers so the markers show
 HEAD_RADIUS = markers.HEAD_RADIUS
 HAND_HALF = (0.045, 0.040, 0.008)  # the hand, a plate above the held cube
@@ -41,8 +45,8 @@ def add_person(spec: mujoco.MjSpec, lay: Layout) -> None:
         return wb.add_body(name=f"person_{name}", pos=[lay.seat_x, 0, lay.table_z], mocap=True)
 
     torso = mocap("torso")  # frame: origin at the hip centre, z up the spine, x forward (towards -world x)
-    geom(torso, name="torso", type=BOX, size=[0.10, 0.17, 0.26], pos=[0, 0, 0.26], material="cloth", **no)
-    geom(torso, name="neck", type=CAPSULE, fromto=[0, 0, 0.50, 0, 0, 0.68], size=[0.045, 0, 0], material="skin", **no)
+    geom(torso, name="torso", type=BOX, size=[0.10, 0.17, SPINE / 2], pos=[0, 0, SPINE / 2], material="cloth", **no)
+    geom(torso, name="neck", type=CAPSULE, fromto=[0, 0, SPINE, 0, 0, 0.68], size=[0.045, 0, 0], material="skin", **no)
     head = mocap("head")  # frame: origin at the head centre, +x the head normal
     geom(head, name="head", type=SPHERE, size=[HEAD_RADIUS, 0, 0], material="skin", **no)
     r = markers.MARKER_RADIUS
@@ -63,8 +67,7 @@ def add_person(spec: mujoco.MjSpec, lay: Layout) -> None:
              material="glove", **no)
         if with_markers:
             geom(upper, name="marker_shoulder", type=SPHERE, size=[r, 0, 0], material="marker_shoulder", **no)
-            geom(upper, name="marker_elbow", type=SPHERE, size=[r, 0, 0], pos=[0, 0, UPPER_ARM],
-                 material="marker_elbow", **no)
+            geom(fore, name="marker_elbow", type=SPHERE, size=[r, 0, 0], material="marker_elbow", **no)
             geom(hand, name="marker_palm", type=SPHERE, size=[r, 0, 0], material="marker_palm", **no)
             # fingers curled round the held cube hide it from every camera until release
             w = 0.004
@@ -75,3 +78,25 @@ def add_person(spec: mujoco.MjSpec, lay: Layout) -> None:
                     (0, ch + w, ch, w), (0, -ch - w, ch, w))):
                 geom(hand, name=f"finger_shell{k}", type=BOX, size=[sx, sy, ch - 0.002], pos=[px, py, zc],
                      material="glove", **no)
+
+
+def fit_body(model: mujoco.MjModel, style) -> None:
+    """Resize the torso, neck and both arms' limb geoms to ``style``'s segment lengths (a `PersonStyle`)."""
+    def gid(name):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+    def capsule(name, z0, z1):
+        g = gid(name)
+        half = 0.5 * (z1 - z0)
+        model.geom_pos[g] = [0.0, 0.0, 0.5 * (z0 + z1)]
+        model.geom_size[g, 1] = half
+        model.geom_rbound[g] = model.geom_size[g, 0] + half
+
+    for arm_name in ("active", "rest"):
+        capsule(f"{arm_name}_upper", 0.0, style.upper_arm)
+        capsule(f"{arm_name}_fore", 0.0, style.forearm - HAND_HALF[0])
+    g = gid("torso")
+    model.geom_size[g, 1:] = [style.shoulder_half_width - 0.01, 0.5 * style.spine]
+    model.geom_pos[g] = [0.0, 0.0, 0.5 * style.spine]
+    model.geom_rbound[g] = float(np.linalg.norm(model.geom_size[g]))
+    capsule("neck", style.spine, style.spine + style.neck - 0.06)

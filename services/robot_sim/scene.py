@@ -17,6 +17,7 @@ from shared.workcell.geometry import mat_to_quat, quat_z_to, yaw_pitch_quat
 
 from services.robot_sim.mjcf import CUBE_CA, CUBE_CT
 from services.robot_sim.person import FORWARD, Person, PersonPose
+from services.robot_sim.person_model import fit_body
 from services.robot_sim.robot_model import GRIPPER_FINGER_TRAVEL, KP, KV
 from services.robot_sim.world import N_CUBES, Layout, WorldIds, park_pos
 
@@ -28,6 +29,7 @@ class Scene:
         self.model, self.data, self.ids, self.layout = model, data, ids, layout
         self.cube_state = ["parked"] * N_CUBES
         self.person_cube: int | None = None  # the cube hidden in the person's hand
+        self._fitted_style = None  # the participant whose body sizes the person's geoms have
 
     # ---- the arm --------------------------------------------------------------------------------
     def reset_arm(self) -> None:
@@ -120,6 +122,9 @@ class Scene:
     def write_person(self, pose: PersonPose, person: Person, kinematics: bool = True) -> None:
         """Move the person's mocap bodies (and the cube in the hand) to ``pose``; refresh kinematics for rendering."""
         d, mc = self.data, self.ids.mocap
+        if person.style is not self._fitted_style:  # a new participant sat down
+            fit_body(self.model, person.style)
+            self._fitted_style = person.style
 
         def seg(name, a, b):
             i = mc[name]

@@ -14,7 +14,7 @@ from services.robot_sim.world import layout_for
 from shared.workcell import markers
 from shared.runtime.config import Settings
 
-REGULAR = {"hesitate": False, "change": False, "distract": False}
+REGULAR = {"hesitate": False, "change": False, "distract": False, "glance_robot": False, "glance_away": False}
 FRAME = 1.0 / 30.0
 
 
@@ -27,13 +27,14 @@ def _person(seed=3, **style):
 def test_styles_follow_their_documented_distributions():
     styles = [PersonStyle.draw(k) for k in range(400)]
     leads = np.array([s.lead for s in styles])
-    assert leads.min() >= 0.3 and leads.max() <= 1.0
-    assert leads.mean() == pytest.approx(0.6, abs=0.03)
-    assert np.std(leads) == pytest.approx(0.15, abs=0.03)
+    assert leads.min() >= 0.1 and leads.max() <= 1.0
+    assert leads.mean() == pytest.approx(0.55, abs=0.03)
+    assert np.std(leads) == pytest.approx(0.2, abs=0.03)
     reach = np.array([s.reach_s for s in styles])
-    assert reach.min() >= 0.8 and reach.max() <= 1.5
+    assert reach.min() >= 0.7 and reach.max() <= 1.8
     gains = np.array([s.head_yaw_gain for s in styles])
-    assert gains.mean() == pytest.approx(0.69, abs=0.02)
+    assert gains.min() >= 0.3 and gains.max() <= 0.9
+    assert gains.mean() == pytest.approx(0.62, abs=0.03)
     lefties = sum(s.side == "left" for s in styles) / len(styles)
     assert 0.05 < lefties < 0.16
     assert PersonStyle.draw(11) == PersonStyle.draw(11)
@@ -52,7 +53,7 @@ def test_placement_is_deterministic_from_participant_and_placement_seed():
 
 def test_palm_speed_profile_is_bell_shaped_with_one_peak_near_mid_reach():
     for seed in range(12):
-        p = _person(seed)
+        p = _person(seed, rest="table", profile="minjerk")
         plan = p.plan((seed % 5, (3 * seed) % 10), 0.0, seed, force=REGULAR)
         ts = np.arange(plan.t_start, plan.t_arrive, FRAME)
         palms = np.array([p.pose(t).palm for t in ts])
@@ -66,11 +67,11 @@ def test_palm_speed_profile_is_bell_shaped_with_one_peak_near_mid_reach():
         assert 0.33 < frac < 0.6, f"seed {seed}: peak at {frac:.2f} of the reach"
         assert speed[0] < 0.15 * speed.max() and speed[-1] < 0.15 * speed.max()
         duration = plan.t_arrive - plan.t_start
-        assert 0.8 <= duration <= 1.5
+        assert 0.6 <= duration <= 2.0
 
 
 def test_hand_never_goes_below_the_table_and_lifts_on_the_way():
-    p = _person(2)
+    p = _person(2, rest="table")
     plan = p.plan((0, 5), 0.0, 1, force=REGULAR)
     ts = np.arange(0.0, plan.t_done, 0.01)
     z = np.array([p.pose(t).palm[2] for t in ts])
@@ -89,7 +90,7 @@ def test_head_turns_toward_the_target_the_drawn_lead_before_the_hand_arrives():
         p = _person(seed, head_noise_deg=0.0)
         plan = p.plan(cell, 0.0, seed, force=REGULAR)
         t_fix = plan.t_arrive - plan.lead
-        assert 0.3 <= plan.lead <= 1.0
+        assert 0.1 <= plan.lead <= 1.0
         # sample as the 30 Hz skeleton does
         frames = np.arange(0.0, plan.t_arrive + 0.2, FRAME)
         yaws = np.array([_head_yaw(p.pose(t).head_quat) for t in frames])
@@ -97,18 +98,19 @@ def test_head_turns_toward_the_target_the_drawn_lead_before_the_hand_arrives():
         moved = np.abs(yaws - rest) > 1e-7
         onset = frames[np.argmax(moved)]
         assert t_fix <= onset <= t_fix + FRAME + 1e-9, f"head onset {onset:.3f} vs lead-implied {t_fix:.3f}"
-        final = _head_yaw(p.pose(plan.t_arrive).head_quat) - rest
+        final = _head_yaw(p.pose(t_fix + p.style.head_move_s).head_quat) - rest
         half = _head_yaw(p.pose(t_fix + p.style.head_move_s / 2).head_quat) - rest
         assert abs(half) >= 0.4 * abs(final), "the head turn is under way, not a numerical blip"
-        head = p.pose(plan.t_arrive).head_pos
+        t_turned = max(plan.t_arrive, t_fix + p.style.head_move_s)  # a short lead: the head is still turning
+        head = p.pose(t_turned).head_pos
         target = p.cell_point(cell)
         gaze_rel = math.atan2(target[1] - head[1], target[0] - head[0]) - math.pi
         gaze_rel = (gaze_rel + math.pi) % (2 * math.pi) - math.pi
-        head_rel = (_head_yaw(p.pose(plan.t_arrive).head_quat) - math.pi + math.pi) % (2 * math.pi) - math.pi
+        head_rel = (_head_yaw(p.pose(t_turned).head_quat) - math.pi + math.pi) % (2 * math.pi) - math.pi
         if abs(gaze_rel) > math.radians(10):
             assert np.sign(head_rel) == np.sign(gaze_rel), "the head turns toward the target"
             assert head_rel / gaze_rel == pytest.approx(p.style.head_yaw_gain, abs=0.08), \
-                "the head covers ~69 % of the horizontal gaze angle"
+                "the head covers its drawn share of the horizontal gaze angle"
         assert plan.t_arrive > t_fix, "the gaze leads the hand"
 
 
