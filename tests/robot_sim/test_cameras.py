@@ -46,7 +46,7 @@ def test_step_with_cameras_on_yields_both_cameras_at_the_configured_size(frames)
 def test_palm_marker_projects_onto_red_pixels_at_the_right_depth(frames, name):
     sim, out = frames
     frame = next(f for f in out.frames if f.name == name)
-    palm = sim.skeleton().palm
+    palm = sim.person.pose(frame.t).palm  # the pose the frame shows (sim.t may be a frame later)
     (u, v), z = _project(frame, palm)
     h, w = frame.depth.shape
     assert 0 <= u < w and 0 <= v < h, f"palm projects outside the {name} image"
