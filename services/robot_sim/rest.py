@@ -123,7 +123,7 @@ class RestMotion:
         for t in starts:
             kind = ("shift", "lift", "scratch")[int(np.searchsorted([0.5, 0.8], rng.uniform()))]
             move = float(rng.uniform(0.4, 1.2))
-            hold = float(rng.uniform(0.5, 3.0))
+            hold = float(rng.uniform(0.3, 1.5))
             size = float(rng.uniform(min(0.02, s.fidget_amp), s.fidget_amp))
             if kind == "lift":
                 if self._lift_cap < 0.005:
@@ -138,7 +138,8 @@ class RestMotion:
             elif kind == "scratch":  # towards the other arm
                 vec = size * np.array([0.3, -0.95 * self.sign, 0.0]) / math.hypot(0.3, 0.95)
             f = Fidget(float(t), kind, move, hold, vec)
-            if f.t_end > (b + 1) * BLOCK_S or (out and f.t < out[-1].t_end):
+            f = Fidget(min(f.t, (b + 1) * BLOCK_S - (f.t_end - f.t)), kind, move, hold, vec)  # ends in its block
+            if out and f.t < out[-1].t_end:
                 continue  # fidgets never overlap, not even across blocks
             out.append(f)
         return out
