@@ -1,8 +1,12 @@
 """The SQLite store of trials, placements (with their metrics) and events.
 
 Every write is one transaction, so a trial is never half-written: a placement's row, its metrics and
-its events land together or not at all. On open, trials left `running` or `pending` by a control
-service that died are marked `interrupted` (with the time), never lost.
+its events land together or not at all. On open, trials and studies left `running` or `pending` by
+a process that died are marked `interrupted` (with the time), never lost.
+
+A study (studies/study) is a set of trials: each finished trial of a study is written whole, trial,
+placements and events in one transaction (`add_finished_trial`), and linked to its study; its trials
+are ordinary trials to GET /trials and GET /metrics.
 """
 from __future__ import annotations
 
@@ -49,6 +53,23 @@ CREATE TABLE IF NOT EXISTS events (
     data TEXT
 );
 CREATE INDEX IF NOT EXISTS events_by_trial ON events(trial_id, placement_idx);
+CREATE TABLE IF NOT EXISTS studies (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    status TEXT NOT NULL,            -- pending, running, done, failed, interrupted
+    config TEXT NOT NULL,            -- the study's options, as JSON
+    trials_total INTEGER NOT NULL,
+    placements_total INTEGER NOT NULL,
+    out_dir TEXT,                    -- where its JSON file and report are
+    summary TEXT,                    -- the headline numbers, as JSON, once done
+    reason TEXT,
+    created REAL NOT NULL,
+    finished REAL
+);
+CREATE TABLE IF NOT EXISTS study_trials (
+    study_id INTEGER NOT NULL REFERENCES studies(id),
+    trial_id INTEGER NOT NULL REFERENCES trials(id),
+    PRIMARY KEY (study_id, trial_id)
+);
 """
 
 METRIC_COLUMNS = (
@@ -102,6 +123,11 @@ class Store:
             self._tx([("UPDATE trials SET status='interrupted', finished=?, "
                        "reason='the control service stopped while the trial ran' WHERE id=?",
                        (time.time(), r["id"])) for r in rows])
+        studies = self._query("SELECT id FROM studies WHERE status IN (?, ?)", ACTIVE)
+        if studies:
+            self._tx([("UPDATE studies SET status='interrupted', finished=?, "
+                       "reason='the process running the study stopped' WHERE id=?",
+                       (time.time(), r["id"])) for r in studies])
         return len(rows)
 
     # ---- trials -------------------------------------------------------------------------------
@@ -140,10 +166,79 @@ class Store:
     def _trial_row(row: dict[str, Any]) -> dict[str, Any]:
         return {**row, "spec": json.loads(row["spec"])}
 
+    def add_finished_trial(self, mode: str, spec: dict[str, Any], status: str, reason: str | None,
+                           placements: list[dict[str, Any]], study_id: int | None = None) -> int:
+        """A trial that ran elsewhere (a study's worker), written whole in one transaction: the trial,
+        each placement (``idx``, ``slot``, ``status``, ``reason``, ``metrics``, ``events``) and the
+        link to its study. Returns the trial's id."""
+        now = time.time()
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                trial_id = self._db.execute(
+                    "INSERT INTO trials (mode, status, spec, reason, created, finished) VALUES (?, ?, ?, ?, ?, ?)",
+                    (mode, status, json.dumps(spec), reason, now, now)).lastrowid
+                for p in placements:
+                    for sql, args in self._placement_statements(trial_id, p["idx"], tuple(p["slot"]), p["status"],
+                                                                p["metrics"], p["events"], p.get("reason")):
+                        self._db.execute(sql, args)
+                if study_id is not None:
+                    self._db.execute("INSERT INTO study_trials (study_id, trial_id) VALUES (?, ?)",
+                                     (study_id, trial_id))
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+        return trial_id
+
+    # ---- studies ------------------------------------------------------------------------------
+    def create_study(self, config: dict[str, Any], trials_total: int, placements_total: int,
+                     out_dir: str | None = None) -> int:
+        return self._tx([("INSERT INTO studies (status, config, trials_total, placements_total, out_dir, created) "
+                          "VALUES ('pending', ?, ?, ?, ?, ?)",
+                          (json.dumps(config), trials_total, placements_total, out_dir, time.time()))])[0]
+
+    def set_study_status(self, study_id: int, status: str, reason: str | None = None,
+                         summary: dict[str, Any] | None = None) -> None:
+        finished = time.time() if status not in ACTIVE else None
+        self._tx([("UPDATE studies SET status=?, reason=COALESCE(?, reason), summary=COALESCE(?, summary), "
+                   "finished=? WHERE id=?",
+                   (status, reason, None if summary is None else json.dumps(summary), finished, study_id))])
+
+    def active_study(self) -> dict[str, Any] | None:
+        rows = self._query("SELECT id FROM studies WHERE status IN (?, ?) ORDER BY id", ACTIVE)
+        return self.study(rows[0]["id"]) if rows else None
+
+    def study(self, study_id: int) -> dict[str, Any] | None:
+        """One study with its progress: trials and placements written so far, and its trial ids."""
+        rows = self._query("SELECT * FROM studies WHERE id=?", (study_id,))
+        if not rows:
+            return None
+        out = dict(rows[0])
+        out["config"] = json.loads(out["config"])
+        out["summary"] = json.loads(out["summary"]) if out["summary"] else None
+        trials = self._query("SELECT t.id, t.status FROM study_trials s JOIN trials t ON t.id = s.trial_id "
+                             "WHERE s.study_id=? ORDER BY t.id", (study_id,))
+        out["trial_ids"] = [t["id"] for t in trials]
+        out["trials_done"] = len(trials)
+        out["trials_failed"] = sum(t["status"] != "done" for t in trials)
+        counts = self._query("SELECT COUNT(*) AS n, SUM(p.status = 'done') AS ok FROM study_trials s "
+                             "JOIN placements p ON p.trial_id = s.trial_id WHERE s.study_id=?", (study_id,))[0]
+        out["placements_done"], out["placements_ok"] = counts["n"], counts["ok"] or 0
+        return out
+
+    def studies(self) -> list[dict[str, Any]]:
+        return [self.study(r["id"]) for r in self._query("SELECT id FROM studies ORDER BY id")]
+
     # ---- placements and events ----------------------------------------------------------------
     def add_placement(self, trial_id: int, idx: int, slot: tuple[int, int], status: str,
                       metrics: dict[str, Any], events: list[dict[str, Any]], reason: str | None = None) -> None:
         """The placement, its metrics and its events, in one transaction."""
+        self._tx(self._placement_statements(trial_id, idx, slot, status, metrics, events, reason))
+
+    @staticmethod
+    def _placement_statements(trial_id: int, idx: int, slot: tuple[int, int], status: str, metrics: dict[str, Any],
+                              events: list[dict[str, Any]], reason: str | None) -> list[tuple[str, tuple]]:
         cols = ["trial_id", "idx", "slot_i", "slot_j", "status", "reason", *METRIC_COLUMNS]
         values = [trial_id, idx, slot[0], slot[1], status, reason, *(metrics.get(c) for c in METRIC_COLUMNS)]
         statements = [(f"INSERT INTO placements ({', '.join(cols)}) VALUES ({', '.join('?' * len(cols))})",
@@ -151,7 +246,7 @@ class Store:
         statements += [("INSERT INTO events (trial_id, placement_idx, t, name, source, data) VALUES (?, ?, ?, ?, ?, ?)",
                         (trial_id, idx, e["t"], e["name"], e.get("source", ""), json.dumps(e.get("data", {}))))
                        for e in events]
-        self._tx(statements)
+        return statements
 
     def placements(self, trial_id: int | None = None) -> list[dict[str, Any]]:
         if trial_id is None:

@@ -17,7 +17,7 @@ import queue
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -230,51 +230,59 @@ class TrialRunner:
 
     def _dispatch(self, plog: PlacementLog, kind: str, msg: Any, idx: int) -> str | None:
         """Record one input; returns a failure reason when it ends the placement."""
-        if kind == "lost":
-            plog.record("service_lost", self._sim_time() or 0.0, "control", {"service": msg})
-            if msg in CRITICAL_SERVICES:
-                return f"service {msg} went offline"
-            return None
-        if kind == "event":
-            ev: TrialEvent = msg
-            if ev.placement_id not in (None, idx):
-                return None
-            plog.record(ev.event, ev.t, ev.source, ev.data)
-            attr = {"human_start": "t0", "release": "t_release", "left_ready": "t_left_ready",
-                    "grasp": "t_grasp"}.get(ev.event)
-            if attr:
-                plog.first(attr, ev.t)
-            if ev.event == "returned_ready" and plog.t_grasp is not None:
-                plog.first("t_returned", ev.t)
-            if "min_distance_m" in ev.data:
-                d = float(ev.data["min_distance_m"])
-                plog.min_distance_m = d if plog.min_distance_m is None else min(plog.min_distance_m, d)
-            if ev.event == "robot_stopped" and ev.data.get("cause") != "hold":  # a planned hold is no fault
-                return f"robot stopped: {ev.data.get('reason', 'unknown reason')}"
-            return None
-        if kind == "detection":
-            det: ObjectDetection = msg
-            if det.event == "detected" and plog.t_release is not None:
-                if plog.t_detect is None:
-                    plog.record("detected", det.t, "perception", {"cell": det.cell, "pos": det.pos.tolist()})
-                plog.first("t_detect", det.t)
-            return None
-        if kind == "planner":
-            st: PlannerStatus = msg
-            if st.action == "predictive" and st.goal_cell is not None and plog.t_definitive is None:
-                cell = (st.goal_cell[0], st.goal_cell[1])
-                if not plog.predictive_goals or plog.predictive_goals[-1][1] != cell:
-                    plog.record("predictive_goal", st.t, "planner", {"cell": list(cell), "p_hat": st.p_hat})
-                plog.predictive_goals.append((st.t, cell))
-            elif st.action == "definitive" and plog.t_definitive is None:
-                plog.record("definitive", st.t, "planner", {"cell": st.goal_cell})
-                plog.first("t_definitive", st.t)
-            return None
-        if kind == "objects":
-            objs: ObjectTruth = msg
-            if plog.t_release is not None and plog.t_grasp is None:
-                for pos, by_human, by_robot in zip(objs.pos, objs.held_by_human, objs.held_by_robot):
-                    if not by_human and not by_robot and self.grid.cell_of(pos[0], pos[1]) is not None:
-                        plog.true_pos = (float(pos[0]), float(pos[1]), float(pos[2]))
-            return None
+        return record_input(plog, kind, msg, idx, self.grid, self._sim_time)
+
+
+def record_input(plog: PlacementLog, kind: str, msg: Any, idx: int, grid: GridConfig,
+                 now: Callable[[], float | None]) -> str | None:
+    """Record one input of placement ``idx`` (kind as `TrialRunner.feed` takes it) in ``plog``;
+    returns a failure reason when it ends the placement. ``now``: the current sim time, when known.
+    The trial runner and the batch study (studies/study) share it, so both log placements alike."""
+    if kind == "lost":
+        plog.record("service_lost", now() or 0.0, "control", {"service": msg})
+        if msg in CRITICAL_SERVICES:
+            return f"service {msg} went offline"
         return None
+    if kind == "event":
+        ev: TrialEvent = msg
+        if ev.placement_id not in (None, idx):
+            return None
+        plog.record(ev.event, ev.t, ev.source, ev.data)
+        attr = {"human_start": "t0", "release": "t_release", "left_ready": "t_left_ready",
+                "grasp": "t_grasp"}.get(ev.event)
+        if attr:
+            plog.first(attr, ev.t)
+        if ev.event == "returned_ready" and plog.t_grasp is not None:
+            plog.first("t_returned", ev.t)
+        if "min_distance_m" in ev.data:
+            d = float(ev.data["min_distance_m"])
+            plog.min_distance_m = d if plog.min_distance_m is None else min(plog.min_distance_m, d)
+        if ev.event == "robot_stopped" and ev.data.get("cause") != "hold":  # a planned hold is no fault
+            return f"robot stopped: {ev.data.get('reason', 'unknown reason')}"
+        return None
+    if kind == "detection":
+        det: ObjectDetection = msg
+        if det.event == "detected" and plog.t_release is not None:
+            if plog.t_detect is None:
+                plog.record("detected", det.t, "perception", {"cell": det.cell, "pos": det.pos.tolist()})
+            plog.first("t_detect", det.t)
+        return None
+    if kind == "planner":
+        st: PlannerStatus = msg
+        if st.action == "predictive" and st.goal_cell is not None and plog.t_definitive is None:
+            cell = (st.goal_cell[0], st.goal_cell[1])
+            if not plog.predictive_goals or plog.predictive_goals[-1][1] != cell:
+                plog.record("predictive_goal", st.t, "planner", {"cell": list(cell), "p_hat": st.p_hat})
+            plog.predictive_goals.append((st.t, cell))
+        elif st.action == "definitive" and plog.t_definitive is None:
+            plog.record("definitive", st.t, "planner", {"cell": st.goal_cell})
+            plog.first("t_definitive", st.t)
+        return None
+    if kind == "objects":
+        objs: ObjectTruth = msg
+        if plog.t_release is not None and plog.t_grasp is None:
+            for pos, by_human, by_robot in zip(objs.pos, objs.held_by_human, objs.held_by_robot):
+                if not by_human and not by_robot and grid.cell_of(pos[0], pos[1]) is not None:
+                    plog.true_pos = (float(pos[0]), float(pos[1]), float(pos[2]))
+        return None
+    return None

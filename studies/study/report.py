@@ -1,0 +1,181 @@
+"""The study's report folder: Markdown and PNG figures (matplotlib, Agg backend), from `analyse`'s numbers.
+
+`write_report(rows, analysis, config, out_dir, meta)` writes into ``out_dir``:
+- ``fig5_times.png``: the paper's Fig. 5 analogue, per-slot boxplots of response (top) and
+  start-to-grab time (bottom), R(eactive) and P(reemptive), median line and mean dot;
+- ``fig6_errors.png``: the Fig. 6 analogue, prediction errors at the last predictive action in
+  x-grids, y-grids, euclidean grids and metres (the metres panel with every sample, jittered);
+- ``min_distance.png``: the distribution of each placement's minimum human-robot distance;
+- ``report.md``: the headline table beside the paper's numbers, the goals, the per-slot table (means,
+  medians, paired Wilcoxon p), prediction errors, distances and how the study was run.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+FIGURES = ("fig5_times.png", "fig6_errors.png", "min_distance.png")
+_LABELS = {"response_time": "response time (s)", "start_to_grab": "start-to-grab time (s)"}
+
+
+def _fmt(v: Any, spec: str = ".3f") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def _p(v: float | None) -> str:
+    return "-" if v is None else (f"{v:.1e}" if v < 1e-3 else f"{v:.3f}")
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{100 * v:.1f} %"
+
+
+def figure_times(rows: list[dict[str, Any]], slots: list[dict[str, Any]], path: Path) -> None:
+    n = max(1, len(slots))
+    fig, axes = plt.subplots(2, n, figsize=(1.3 * n + 1.5, 5.5), sharey="row", squeeze=False)
+    done = [r for r in rows if r["status"] == "done"]
+    for row, metric in enumerate(("response_time", "start_to_grab")):
+        for col, s in enumerate(slots):
+            ax = axes[row][col]
+            data = [[r[metric] for r in done if r["idx"] == s["idx"] and r["mode"] == mode
+                     and r.get(metric) is not None] for mode in ("reactive", "preemptive")]
+            data = [d if d else [np.nan] for d in data]
+            ax.boxplot(data, tick_labels=["R", "P"], widths=0.6, medianprops={"color": "goldenrod"})
+            ax.plot([1, 2], [np.nanmean(d) for d in data], "o", color="tab:blue", ms=4)
+            if row == 0:
+                ax.set_title(f"{s['slot'][0]},{s['slot'][1]}", fontsize=9)
+            if col == 0:
+                ax.set_ylabel(_LABELS[metric])
+            ax.tick_params(labelsize=8)
+    fig.suptitle("per slot (cell i,j): reactive (R) vs preemptive (P); line median, dot mean")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_errors(rows: list[dict[str, Any]], path: Path) -> None:
+    pre = [r for r in rows if r["status"] == "done" and r["mode"] == "preemptive" and r.get("pred_err_cells") is not None]
+    panels = (("pred_dx_cells", "x-grids"), ("pred_dy_cells", "y-grids"), ("pred_err_cells", "euclidean grids"),
+              ("pred_err_m", "metres"))
+    fig, axes = plt.subplots(1, 4, figsize=(10, 3.6))
+    rng = np.random.default_rng(0)
+    for ax, (key, label) in zip(axes, panels):
+        vals = [r[key] for r in pre if r.get(key) is not None] or [np.nan]
+        ax.boxplot([vals], tick_labels=[label], widths=0.5, medianprops={"color": "goldenrod"})
+        ax.plot([1], [np.nanmean(vals)], "o", color="tab:blue", ms=4)
+        if key == "pred_err_m":
+            ax.plot(1 + rng.normal(0, 0.05, len(vals)), vals, ".", color="gray", alpha=0.4, ms=3)
+    axes[0].set_ylabel("error of the last predictive goal")
+    fig.suptitle(f"prediction error at the last predictive action before the definitive one (n = {len(pre)})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_distance(rows: list[dict[str, Any]], path: Path) -> None:
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    for mode, color in (("reactive", "tab:orange"), ("preemptive", "tab:blue")):
+        d = [r["min_distance_m"] for r in rows if r["status"] == "done" and r["mode"] == mode
+             and r.get("min_distance_m") is not None]
+        if d:
+            ax.hist(d, bins=30, alpha=0.55, color=color, label=f"{mode} (n = {len(d)})")
+    ax.set_xlabel("minimum human-robot distance during a placement (m)")
+    ax.set_ylabel("placements")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def headline_table(a: dict[str, Any]) -> list[str]:
+    """The headline table (Markdown lines): ours beside the paper's."""
+    o, paper = a["overall"], a["paper"]
+    rt, sg = o["response_time"], o["start_to_grab"]
+    err = a["prediction_error"]
+    return [
+        "| | this study | paper |",
+        "|---|---|---|",
+        f"| reactive response time, mean | {_fmt(rt['reactive']['mean'], '.2f')} s | not reported |",
+        f"| preemptive response time, mean | {_fmt(rt['preemptive']['mean'], '.2f')} s | not reported |",
+        f"| response-time gain (paired mean) | {_fmt(rt['gain_s'], '.2f')} s ({_pct(rt['gain_share'])}) "
+        f"| {paper['response_gain_s']} s |",
+        f"| reactive start-to-grab, mean | {_fmt(sg['reactive']['mean'], '.2f')} s | not reported |",
+        f"| start-to-grab gain (paired mean) | {_fmt(sg['gain_s'], '.3f')} s ({_pct(sg['gain_share'])}) "
+        f"| {paper['start_to_grab_gain_s']} s |",
+        f"| utilisation (start-to-grab gain / response gain) | {_pct(a['utilisation'])} "
+        f"| {100 * paper['utilisation']:.0f} % |",
+        f"| prediction error, last predictive action | {_fmt(err['pred_err_cells']['mean'], '.3f')} cells, "
+        f"{_fmt(err['pred_err_m']['mean'], '.3f')} m | {paper['pred_err_cells']} cells |",
+        f"| slot tests with p < 0.0001 and a gain (both times) | {a['slots_significant_paper']} of "
+        f"{a['slot_tests']} | 22 of 22 |",
+    ]
+
+
+def write_report(rows: list[dict[str, Any]], a: dict[str, Any], config: dict[str, Any], out_dir: Path,
+                 meta: dict[str, Any]) -> Path:
+    """Figures and report.md in ``out_dir``; returns the Markdown's path."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    figure_times(rows, a["per_slot"], out_dir / FIGURES[0])
+    figure_errors(rows, out_dir / FIGURES[1])
+    figure_distance(rows, out_dir / FIGURES[2])
+    pl, err, dist = a["placements"], a["prediction_error"], a["min_distance_m"]
+    lines = [
+        "# Case study: preemptive vs reactive on held-out simulated participants", "",
+        f"{config['participants']} participants x {config['trials']} trials x {config['slots']} slots "
+        f"({pl['total']} placements, {pl['done']} done, {pl['failed']} failed; {pl['pairs']} reactive/preemptive "
+        f"pairs), perception `{config['perception']}`, planner `{config['planner']}`, seed {config['seed']}, "
+        f"participant seeds {config['participant_seed_base']}..{config['participant_seed_base'] + config['participants'] - 1} "
+        "(none in the intent training sets).", "",
+        f"Run: engine `{meta.get('engine')}`, {meta.get('workers')} workers, {_fmt(meta.get('wall_s'), '.1f')} s wall, "
+        f"intent checkpoint `{meta.get('checkpoint')}`; compute charged to sim time as fixed latencies "
+        f"(intent {meta.get('intent_charge_s')} s per heatmap, perception {meta.get('perception_charge_s')} s per "
+        f"frame, planner {meta.get('planner_charge_s')} s per trajectory).", "",
+        "## Headline", "", *headline_table(a), "",
+        "## Goals (issue 13; goals, not floors)", "",
+        "| goal | target | reached | met |", "|---|---|---|---|",
+        *[f"| {g['goal']} | {g['target']} | {_fmt(g['value'], '.3f')} | {'-' if g['met'] is None else ('yes' if g['met'] else 'no')} |"
+          for g in a["goals"]], "",
+        f"Preemptive beats reactive on every slot at p < 0.0001 (both times): "
+        f"**{'yes' if a['beats_reactive_on_every_slot'] else 'no'}**; at p < 0.05 with a gain: "
+        f"{a['slots_significant_p05']} of {a['slot_tests']} slot tests.", "",
+        "## Per slot (Fig. 5 analogue)", "", "![response and start-to-grab time per slot](fig5_times.png)", "",
+        "| slot | pairs | response R mean / median | response P mean / median | gain | p | "
+        "start-to-grab R mean / median | start-to-grab P mean / median | gain | p |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in a["per_slot"]:
+        cells = [f"{s['slot'][0]},{s['slot'][1]}", str(s["response_time"]["n_pairs"])]
+        for m in ("response_time", "start_to_grab"):
+            b = s[m]
+            cells += [f"{_fmt(b['reactive']['mean'], '.2f')} / {_fmt(b['reactive']['median'], '.2f')}",
+                      f"{_fmt(b['preemptive']['mean'], '.2f')} / {_fmt(b['preemptive']['median'], '.2f')}",
+                      _fmt(b["gain_s"], ".2f"), _p(b["wilcoxon_p"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += [
+        "", "Times in seconds; R reactive, P preemptive; gain = paired mean of R - P; p: paired Wilcoxon "
+        "signed-rank, two-sided (scipy.stats.wilcoxon).", "",
+        "## Prediction error (Fig. 6 analogue)", "", "![prediction errors](fig6_errors.png)", "",
+        "| | mean | median |", "|---|---|---|",
+        *[f"| {label} | {_fmt(err[k]['mean'])} | {_fmt(err[k]['median'])} |" for k, label in
+          (("pred_dx_cells", "x-grids"), ("pred_dy_cells", "y-grids"), ("pred_err_cells", "euclidean grids"),
+           ("pred_err_m", "metres"))], "",
+        f"Of the preemptive placements, {_pct(err['share_with_prediction'])} had a predictive action before the "
+        f"definitive one; of those, {_pct(err['exact_cell_share'])} aimed at the right cell.", "",
+        "## Minimum human-robot distance", "", "![minimum distance](min_distance.png)", "",
+        "| mode | placements | min | 5th percentile | median |", "|---|---|---|---|---|",
+        *[f"| {mode} | {d.get('n', 0)} | {_fmt(d.get('min'))} m | {_fmt(d.get('p5'))} m | {_fmt(d.get('median'))} m |"
+          for mode, d in dist.items()], "",
+    ]
+    failures = sorted({r["reason"] for r in rows if r["status"] != "done" and r.get("reason")})
+    if failures:
+        lines += ["## Failed placements", "", *[f"- {f}" for f in failures], ""]
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines))
+    return path
