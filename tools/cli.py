@@ -5,6 +5,7 @@
   handover status   supervisord's view and each service's liveliness, heartbeat and counters
   handover router   run a loopback Zenoh router in this process (what supervisord runs)
   handover demo     the main job: up, a preemptive and a reactive trial over HTTP, metrics, down
+  handover study    the paper's case study in lockstep on all cores (or Ray): store, JSON, report
 
 Every command takes --config FILE and --set section.field=value (see shared/runtime/config.py).
 """
@@ -36,8 +37,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         add_config_arguments(cmd)
         if name == "demo":
             cmd.add_argument("--slots", type=int, default=5, help="placements per trial (default 5)")
+    from studies.study.cli import __doc__ as study_doc, add_arguments as add_study_arguments
+
+    study = sub.add_parser("study", description=study_doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_study_arguments(study)
+    add_config_arguments(study)
     args = parser.parse_args(argv)
     settings = settings_from_args(args)
+    if args.command == "study":
+        from studies.study.cli import run as run_study
+
+        return run_study(args, settings)
     stack = Stack(settings)
 
     if args.command == "router":

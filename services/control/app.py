@@ -9,6 +9,7 @@
 | GET /metrics | by mode: means, medians, improvements, prediction errors, paired tests; `?trial=5&trial=6` over those trials only |
 | GET /export.csv | every placement with its metrics, as CSV |
 | GET /health | each service's liveliness, heartbeat age and counters |
+| POST /studies, GET /studies, GET /studies/{id}, GET /studies/{id}/report[/{figure}] | the case study in worker processes (services/control/studies.py) |
 
 When ``control.api_token`` is set, the mutating endpoints need ``Authorization: Bearer <token>``.
 The OpenAPI document is at /openapi.json, the interactive docs at /docs.
@@ -30,6 +31,7 @@ from pydantic import BaseModel, Field, field_validator
 
 from services.control.metrics import summarize
 from services.control.store import Store
+from services.control.studies import StudyManager, studies_router
 from services.control.trials import TrialRunner, TrialSpec, random_slots
 from shared.runtime.config import Settings
 
@@ -80,7 +82,8 @@ class TrialCreated(BaseModel):
 
 
 def create_app(settings: Settings, store: Store, runner: TrialRunner,
-               health: Callable[[], dict[str, Any]]) -> FastAPI:
+               health: Callable[[], dict[str, Any]], studies: StudyManager | None = None) -> FastAPI:
+    """The app; ``app.state.studies`` is its `StudyManager` (``studies`` or a new one on ``store``)."""
     app = FastAPI(title="handover control", version="1.0",
                   description="Runs preemptive and reactive handover trials and reports the paper's metrics.")
     grid = settings.grid
@@ -165,6 +168,8 @@ def create_app(settings: Settings, store: Store, runner: TrialRunner,
     def get_health() -> dict[str, Any]:
         return health()
 
+    app.state.studies = studies or StudyManager(settings, store)
+    app.include_router(studies_router(app.state.studies, require_token))
     return app
 
 

@@ -77,7 +77,7 @@ class ControlService(Service):
         bus.subscribe(self.keys.planner_status, PlannerStatus, lambda m: feed("planner", m))
         bus.subscribe(self.keys.objects, ObjectTruth, lambda m: feed("objects", m))
         self.health = HealthMonitor(bus, on_lost=lambda name: feed("lost", name))
-        app = create_app(self.settings, self.store, self.runner, self.health.snapshot)
+        app = self.app = create_app(self.settings, self.store, self.runner, self.health.snapshot)
         cfg = self.settings.control
         # log_config=None: uvicorn's loggers go through the service's JSON handler like every other
         self.server = uvicorn.Server(uvicorn.Config(app, host=cfg.host, port=cfg.port, log_level="warning",
@@ -99,6 +99,8 @@ class ControlService(Service):
                 if self.runner.current_trial != trial:
                     break
                 threading.Event().wait(0.05)
+        if hasattr(self, "app"):
+            self.app.state.studies.shutdown()  # a running study and its worker processes stop
         if hasattr(self, "server"):
             self.server.should_exit = True
             self.server_thread.join(timeout=1.5)

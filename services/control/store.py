@@ -205,6 +205,9 @@ class Store:
                    "finished=? WHERE id=?",
                    (status, reason, None if summary is None else json.dumps(summary), finished, study_id))])
 
+    def set_study_out_dir(self, study_id: int, out_dir: str) -> None:
+        self._tx([("UPDATE studies SET out_dir=? WHERE id=?", (out_dir, study_id))])
+
     def active_study(self) -> dict[str, Any] | None:
         rows = self._query("SELECT id FROM studies WHERE status IN (?, ?) ORDER BY id", ACTIVE)
         return self.study(rows[0]["id"]) if rows else None

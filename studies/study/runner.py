@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
+import threading
 import time
 from collections.abc import Callable
 from contextlib import closing
@@ -31,6 +32,10 @@ from studies.study.config import StudyConfig, plan
 from studies.study.engines import default_workers, run_jobs
 from studies.study.report import write_report
 from studies.study.trial import INTENT_CHARGE_S, PERCEPTION_CHARGE_S
+
+
+class StudyStopped(Exception):
+    pass
 
 
 def sha256(path: Path) -> str:
@@ -66,9 +71,11 @@ def placement_rows(result: dict[str, Any]) -> list[dict[str, Any]]:
 def run_study(config: StudyConfig, out_dir: Path | str, *, store: Store | None = None, study_id: int | None = None,
               engine: str = "local", workers: int | None = None, address: str | None = None,
               base_settings: dict[str, Any] | None = None, progress: bool = True,
-              on_trial: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+              on_trial: Callable[[dict[str, Any]], None] | None = None,
+              stop: threading.Event | None = None) -> dict[str, Any]:
     """Run the study; returns its summary (the analysis plus the run's facts). With ``store``, the
-    study and each trial are written there (``study_id``: a study row created beforehand)."""
+    study and each trial are written there (``study_id``: a study row created beforehand). Setting
+    ``stop`` ends it early (`StudyStopped`; the study is marked ``aborted``)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     workers = workers or default_workers()
@@ -84,7 +91,7 @@ def run_study(config: StudyConfig, out_dir: Path | str, *, store: Store | None =
             store.set_study_status(study_id, "running")
         results: list[dict[str, Any]] = []
         bar = tqdm(total=config.placements, unit="placement", disable=not progress, desc="study", smoothing=0.1)
-        with bar, closing(run_jobs(jobs, engine, workers, address)) as finished:
+        with bar, closing(run_jobs(jobs, engine, workers, address, stop)) as finished:
             for res in finished:
                 results.append(res)
                 bar.update(len(res["job"].slots))
@@ -99,6 +106,8 @@ def run_study(config: StudyConfig, out_dir: Path | str, *, store: Store | None =
                     store.add_finished_trial(job.mode, spec, res["status"], res["reason"], res["placements"], study_id)
                 if on_trial is not None:
                     on_trial(res)
+        if stop is not None and stop.is_set():
+            raise StudyStopped(f"the study was stopped after {len(results)} of {len(jobs)} trials")
         wall = time.perf_counter() - t0
         results.sort(key=lambda r: r["job"].study_trial)
         rows = [row for r in results for row in placement_rows(r)]
@@ -118,6 +127,10 @@ def run_study(config: StudyConfig, out_dir: Path | str, *, store: Store | None =
         if store is not None:
             store.set_study_status(study_id, "done", summary=summary)
         return summary
+    except StudyStopped as exc:
+        if store is not None:
+            store.set_study_status(study_id, "aborted", str(exc))
+        raise
     except BaseException as exc:
         if store is not None:
             store.set_study_status(study_id, "failed", f"{type(exc).__name__}: {exc}")

@@ -1,0 +1,105 @@
+"""`handover study` (and `python -m studies.study`): the paper's case study in one command.
+
+    handover study --out var/study                       # the paper's design: 15 x 6 x 11, all cores
+    handover study --participants 2 --trials 2 --slots 2 --workers 1 --out /tmp/tiny
+    handover study --engine ray --address auto --out /shared/study   # on a Ray cluster (docs/study.md)
+
+Every placement goes into the control service's SQLite store (``--db``, default ``control.db``), the
+study's JSON file into ``OUT/study.json`` and its report into ``OUT/report.md`` with the figures.
+Prints the headline table at the end. Exit status 0 when every trial ran, 1 when some failed, 2 on
+bad options.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+from pydantic import ValidationError
+
+OPTIONS = ("participants", "trials", "slots", "perception", "gamma", "h", "eps", "planner", "seed",
+           "participant_seed_base")
+
+
+def _grid(text: str) -> tuple[int, int]:
+    try:
+        n, m = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"grid is NxM, e.g. 5x10, not {text!r}") from None
+    return n, m
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from studies.study.config import StudyConfig
+    from studies.study.engines import ENGINES
+
+    fields = StudyConfig.model_fields
+    for name in OPTIONS:
+        f, flag = fields[name], "--" + name.replace("_", "-")
+        help_ = f"{f.description} (default {f.default})"
+        if name in ("perception", "planner"):
+            parser.add_argument(flag, choices=f.annotation.__args__, default=None, help=help_)
+        else:
+            parser.add_argument(flag, type=float if name in ("gamma", "eps") else int, default=None, help=help_)
+    parser.add_argument("--grid", type=_grid, default=None, help="grid NxM (default: the settings', 5x10)")
+    parser.add_argument("--out", type=Path, required=True, help="folder for study.json, report.md and the figures")
+    parser.add_argument("--db", type=Path, default=None, help="SQLite store (default: control.db of the settings)")
+    parser.add_argument("--engine", choices=ENGINES, default="local", help="local processes (default) or ray")
+    parser.add_argument("--workers", type=int, default=None, help="worker processes / Ray CPUs (default: all cores)")
+    parser.add_argument("--address", default=None, help="ray: an existing cluster (auto, ray://host:10001)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def config_from_args(args: argparse.Namespace):
+    from studies.study.config import StudyConfig
+
+    given: dict[str, Any] = {k: getattr(args, k) for k in OPTIONS if getattr(args, k, None) is not None}
+    if args.grid is not None:
+        given["grid"] = args.grid
+    return StudyConfig(**given)
+
+
+def run(args: argparse.Namespace, settings) -> int:
+    from services.control.store import Store
+    from studies.study.report import headline_table
+    from studies.study.runner import run_study
+
+    try:
+        config = config_from_args(args)
+    except ValidationError as exc:
+        print("bad study options:", file=sys.stderr)
+        for err in exc.errors():
+            where = ".".join(map(str, err["loc"])) or "options"
+            print(f"  {where}: {err['msg']}", file=sys.stderr)
+        return 2
+    if args.workers is not None and args.workers < 1:
+        print(f"--workers must be >= 1, not {args.workers}", file=sys.stderr)
+        return 2
+    if args.address and args.engine != "ray":
+        print("--address is for --engine ray", file=sys.stderr)
+        return 2
+    store = Store(args.db or settings.control.db)
+    try:
+        summary = run_study(config, args.out, store=store, engine=args.engine, workers=args.workers,
+                            address=args.address, base_settings=settings.model_dump(mode="json"),
+                            progress=not args.no_progress)
+    finally:
+        store.close()
+    run_ = summary["run"]
+    print(f"study {run_['study_id']}: {config.placements} placements in {run_['wall_s']:.1f} s "
+          f"({run_['placements_per_s']:.2f} placements/s, {run_['workers']} workers, engine {run_['engine']})")
+    print("\n".join(headline_table(summary["analysis"])))
+    print(f"report: {summary['report']}")
+    return 1 if run_["trials_failed"] else 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from shared.runtime.config import add_config_arguments, settings_from_args
+
+    parser = argparse.ArgumentParser(prog="python -m studies.study", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser)
+    add_config_arguments(parser)
+    args = parser.parse_args(argv)
+    return run(args, settings_from_args(args))

@@ -1,0 +1,148 @@
+"""The case study at scale (studies/study): its design, its determinism, the CLI, the local and Ray engines.
+
+A tiny study (2 participants x 2 trials x 2 slots: 8 placements) runs for real: MuJoCo, the four
+cores on the lockstep harness, the shipped intent checkpoint, spawned worker processes, SQLite. The
+CLI's run (2 workers) is the reference the other engines and worker counts must reproduce placement
+by placement.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from pydantic import ValidationError
+
+from services.control.app import create_app
+from services.control.store import Store
+from services.control.trials import TrialRunner
+from services.planner.collision import World
+from services.planner.stomp import quintic_seed
+from shared.runtime.config import Settings
+from studies.study.analysis import analyse
+from studies.study.config import TRAINING_SEEDS, StudyConfig, plan
+from studies.study.report import FIGURES
+from studies.study.runner import run_study
+from studies.study.trial import ForkedOmpl, _goal_cache
+from tools.cli import main as handover
+
+TINY = {"participants": 2, "trials": 2, "slots": 2}
+
+
+def test_the_default_plan_is_the_papers_design_on_held_out_people():
+    config = StudyConfig()
+    jobs = plan(config)
+    assert (config.participants, config.trials, config.slots, config.placements) == (15, 6, 11, 990)
+    assert len(jobs) == 90
+    assert len({job.slots for job in jobs}) == 1 and len(jobs[0].slots) == 11  # the same slots for everyone
+    for p in range(15):
+        modes = [job.mode for job in jobs if job.participant == p]
+        first = "preemptive" if p % 2 == 0 else "reactive"  # counterbalanced start
+        assert modes == [first, *{"preemptive": ["reactive"], "reactive": ["preemptive"]}[first]] * 3
+    seeds = {job.participant_seed for job in jobs}
+    assert len(seeds) == 15 and not any(TRAINING_SEEDS[0] <= s <= TRAINING_SEEDS[1] for s in seeds)
+    assert len({job.seed for job in jobs}) == 90  # every trial its own reset, placement and noise seeds
+    assert plan(config) == jobs and plan(StudyConfig(seed=1)) != jobs  # seeded
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"trials": 3}, "trials must be even"),
+    ({"participant_seed_base": 3_500_000}, "overlap the intent training people"),
+    ({"gamma": float("nan")}, "finite"),
+    ({"participants": 10_000}, "less than or equal to 200"),
+    ({"planner": "rrt"}, "stomp"),
+    ({"sparticipants": 2}, "Extra inputs are not permitted"),
+])
+def test_bad_study_options_are_refused_with_a_reason(options, message):
+    with pytest.raises(ValidationError, match=message):
+        StudyConfig(**options)
+
+
+def test_the_forked_ompl_fallback_finds_the_same_path_on_every_call():
+    settings = Settings()
+    goals = _goal_cache(settings.model_dump_json(include={"grid", "planner"}))
+    wall = np.array([[x, 0.0, z] for x in np.arange(0.50, 1.1, 0.08) for z in np.arange(0.0, 0.45, 0.08)])
+    world = World().with_obstacles(spheres=wall, sphere_r=np.full(len(wall), 0.06))
+    q0, qg = goals.goal("traverse", (3, 1)), goals.goal("traverse", (3, 8))
+    assert not world.path_valid(quintic_seed(q0, qg, 32, 1.0))  # a real search, not a straight line
+    ompl = ForkedOmpl(seed=0)
+    first, second = ompl.solve(world, q0, qg, 5.0), ompl.solve(world, q0, qg, 5.0)
+    assert first.path is not None and len(first.path) > 2
+    np.testing.assert_array_equal(first.path, second.path)
+
+
+def test_pairs_and_gains_follow_the_design():
+    def row(p, trial, mode, idx, response, grab, err=None):
+        return {"participant": p, "trial": trial, "mode": mode, "idx": idx, "slot_i": 1, "slot_j": idx,
+                "status": "done", "response_time": response, "start_to_grab": grab, "pred_err_cells": err,
+                "pred_dx_cells": err, "pred_dy_cells": 0.0 if err is not None else None,
+                "pred_err_m": None if err is None else 0.08 * err, "min_distance_m": 0.3}
+    rows = []
+    for p in range(6):
+        rows += [row(p, 0, "reactive", 0, 2.0 + 0.1 * p, 4.0 + 0.1 * p),
+                 row(p, 1, "preemptive", 0, 0.8 + 0.1 * p, 3.2 + 0.1 * p, err=float(p % 2))]
+    a = analyse(rows)
+    rt, sg = a["overall"]["response_time"], a["overall"]["start_to_grab"]
+    assert rt["n_pairs"] == 6 and rt["gain_s"] == pytest.approx(1.2) and sg["gain_s"] == pytest.approx(0.8)
+    assert rt["gain_share"] == pytest.approx(1.2 / 2.25) and a["utilisation"] == pytest.approx(0.8 / 1.2)
+    assert rt["wilcoxon_p"] == pytest.approx(0.03125)  # six pairs, all one way: 2 / 2**6
+    assert a["prediction_error"]["pred_err_cells"]["mean"] == pytest.approx(0.5)
+    # goals: response gain 53 % >= 50 %, start-to-grab gain 19 % < 30 %, utilisation 67 % < 90 %, error 0.5 <= 1
+    assert [g["met"] for g in a["goals"]] == [True, False, False, True]
+
+
+@pytest.fixture(scope="module")
+def cli_study(tmp_path_factory):
+    """The tiny study through `handover study`, 2 workers: its folder, store and JSON."""
+    out = tmp_path_factory.mktemp("study")
+    db = out / "handover.db"
+    rc = handover(["study", *[f"--{k}={v}" for k, v in TINY.items()], "--workers=2", f"--out={out}",
+                   f"--db={db}", "--no-progress"])
+    return out, db, rc, json.loads((out / "study.json").read_text())
+
+
+def test_a_tiny_study_through_the_cli_stores_every_placement_and_writes_the_report(cli_study):
+    out, db, rc, data = cli_study
+    assert rc == 0
+    rows = data["placements"]
+    assert len(rows) == 8 and all(r["status"] == "done" for r in rows), [r["reason"] for r in rows]
+    for r in rows:
+        assert 0 < r["response_time"] < r["start_to_grab"] and r["min_distance_m"] > 0
+        assert (r["true_i"], r["true_j"]) == (r["slot_i"], r["slot_j"])
+    assert {r["mode"] for r in rows if r["participant"] == 0 and r["trial"] == 0} == {"preemptive"}
+    assert {r["mode"] for r in rows if r["participant"] == 1 and r["trial"] == 0} == {"reactive"}
+    for name in FIGURES:
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    report = (out / "report.md").read_text()
+    assert "| response-time gain (paired mean) |" in report and "fig5_times.png" in report
+    # the control service's store: the study and its trials, seen through the HTTP API
+    store = Store(db)
+    try:
+        settings = Settings(control={"db": str(db)})
+        client = TestClient(create_app(settings, store, TrialRunner(None, store, settings.grid), lambda: {}))
+        trials = client.get("/trials").json()
+        assert len(trials) == 4 and all(t["status"] == "done" and t["placements_done"] == 2 for t in trials)
+        metrics = client.get("/metrics").json()["by_mode"]
+        assert metrics["preemptive"]["placements"] == metrics["reactive"]["placements"] == 4
+        study = client.get(f"/studies/{data['run']['study_id']}").json()
+        assert study["status"] == "done" and study["placements_done"] == 8 and study["trials_done"] == 4
+        assert study["summary"]["analysis"]["placements"]["pairs"] == 4
+    finally:
+        store.close()
+
+
+def test_results_per_placement_do_not_depend_on_the_number_of_workers(cli_study, tmp_path):
+    _, _, _, reference = cli_study
+    summary = run_study(StudyConfig(**TINY), tmp_path, workers=1, progress=False)
+    rows = json.loads((tmp_path / "study.json").read_text())["placements"]
+    assert summary["run"]["workers"] == 1
+    assert rows == reference["placements"]
+
+
+def test_the_ray_engine_on_a_local_instance_gives_the_local_results_and_shuts_down(cli_study, tmp_path):
+    ray = pytest.importorskip("ray")
+    _, _, _, reference = cli_study
+    run_study(StudyConfig(**TINY), tmp_path, engine="ray", workers=2, progress=False)
+    assert not ray.is_initialized()
+    assert json.loads((tmp_path / "study.json").read_text())["placements"] == reference["placements"]
