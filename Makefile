@@ -2,7 +2,7 @@
 VENV := .venv
 PY := $(VENV)/bin/python
 
-.PHONY: setup demo test bench up down status clean
+.PHONY: setup demo test bench study up down status clean
 
 setup: $(VENV)/.installed
 
@@ -17,6 +17,9 @@ test: setup
 
 bench: setup
 	$(PY) -m bench
+
+study: setup  # the paper's case study (15 x 6 x 11) on all cores: var/study/report.md
+	$(VENV)/bin/handover study --out var/study
 
 up: setup
 	$(VENV)/bin/handover up
