@@ -11,7 +11,8 @@ Per placement, from what one placement's log recorded:
 
 Across placements (`summarize`): per mode, mean and median of each time; the improvement of
 preemptive over reactive in percent of the reactive mean; and paired tests (Wilcoxon signed-rank
-and paired t-test, scipy) over placements matched by participant and slot index, overall and per slot.
+and paired t-test, scipy) over placements matched by participant and slot index (the k-th preemptive
+with the k-th reactive of each), overall and per slot.
 """
 from __future__ import annotations
 
@@ -124,12 +125,18 @@ def summarize(placements: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _paired_tests(done: list[dict[str, Any]]) -> dict[str, Any]:
-    """Pair a reactive and a preemptive placement with the same participant, slot index and slot."""
+    """Pair a reactive and a preemptive placement with the same participant, slot index and slot: the
+    k-th preemptive one (in the order given) with the k-th reactive one, so that a participant's
+    repeated trials (a study's 3 + 3) make 3 pairs, each placement in one pair only."""
     def key(p: dict[str, Any]) -> tuple:
         return (p.get("participant_seed"), p["idx"], p["slot_i"], p["slot_j"])
 
-    reactive = {key(p): p for p in done if p["mode"] == "reactive"}
-    pairs = [(reactive[key(p)], p) for p in done if p["mode"] == "preemptive" and key(p) in reactive]
+    reactive: dict[tuple, list[dict[str, Any]]] = {}
+    preemptive: dict[tuple, list[dict[str, Any]]] = {}
+    for p in done:
+        if p["mode"] in ("reactive", "preemptive"):
+            (reactive if p["mode"] == "reactive" else preemptive).setdefault(key(p), []).append(p)
+    pairs = [pair for k, pre in preemptive.items() for pair in zip(reactive.get(k, []), pre)]
     out: dict[str, Any] = {}
     for metric in TIMES:
         usable = [(r[metric], q[metric]) for r, q in pairs if r[metric] is not None and q[metric] is not None]

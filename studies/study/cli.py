@@ -49,6 +49,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=None, help="worker processes / Ray CPUs (default: all cores)")
     parser.add_argument("--address", default=None, help="ray: an existing cluster (auto, ray://host:10001)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from studies.study.ablation import ABLATIONS, UNAVAILABLE
+
+    parser.add_argument("--ablation", choices=[*ABLATIONS, *UNAVAILABLE], default=None,
+                        help="run the study once per variant of this option; OUT/ablation.md has a row each")
 
 
 def config_from_args(args: argparse.Namespace):
@@ -79,11 +83,13 @@ def run(args: argparse.Namespace, settings) -> int:
     if args.address and args.engine != "ray":
         print("--address is for --engine ray", file=sys.stderr)
         return 2
+    kwargs = {"engine": args.engine, "workers": args.workers, "address": args.address,
+              "base_settings": settings.model_dump(mode="json"), "progress": not args.no_progress}
+    if args.ablation:
+        return _ablation(args, config, kwargs, settings)
     store = Store(args.db or settings.control.db)
     try:
-        summary = run_study(config, args.out, store=store, engine=args.engine, workers=args.workers,
-                            address=args.address, base_settings=settings.model_dump(mode="json"),
-                            progress=not args.no_progress)
+        summary = run_study(config, args.out, store=store, **kwargs)
     finally:
         store.close()
     run_ = summary["run"]
@@ -92,6 +98,24 @@ def run(args: argparse.Namespace, settings) -> int:
     print("\n".join(headline_table(summary["analysis"])))
     print(f"report: {summary['report']}")
     return 1 if run_["trials_failed"] else 0
+
+
+def _ablation(args: argparse.Namespace, config, kwargs: dict[str, Any], settings) -> int:
+    from services.control.store import Store
+    from studies.study.ablation import run_ablation, variants
+
+    try:
+        variants(args.ablation, config)
+    except (ValueError, ValidationError) as exc:
+        print(f"bad ablation: {exc}", file=sys.stderr)
+        return 2
+    store = Store(args.db or settings.control.db)
+    try:
+        rows = run_ablation(args.ablation, config, args.out, store=store, **kwargs)
+    finally:
+        store.close()
+    print((Path(args.out) / "ablation.md").read_text())
+    return 1 if any(r["failed"] for r in rows) else 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -72,3 +72,18 @@ def test_the_summary_reports_means_improvements_and_paired_tests():
 def test_failed_placements_do_not_enter_the_summary():
     rows = [_row("reactive", 0, (0, 0), 1.0, 2.0, 1.0), {**_row("reactive", 1, (0, 1), 9.0, 9.0, 9.0), "status": "failed"}]
     assert summarize(rows)["by_mode"]["reactive"]["response_time"]["mean"] == 1.0
+
+
+def test_repeated_trials_of_one_participant_pair_in_order_each_placement_once():
+    """A study's participant: three reactive and three preemptive trials of the same slot make three
+    pairs (the k-th of each mode), not three preemptive placements against the last reactive one."""
+    from services.control.metrics import summarize
+
+    def row(mode, trial, response):
+        return {"mode": mode, "status": "done", "participant_seed": 9, "idx": 0, "slot_i": 1, "slot_j": 2,
+                "trial_id": trial, "response_time": response, "start_to_grab": response + 2.0, "idle_time": 1.0}
+    rows = [row("reactive", 1, 2.0), row("preemptive", 2, 1.0), row("reactive", 3, 2.5),
+            row("preemptive", 4, 1.1), row("reactive", 5, 3.0), row("preemptive", 6, 1.2)]
+    paired = summarize(rows)["paired"]["response_time"]["overall"]
+    assert paired["n_pairs"] == 3
+    assert paired["mean_difference"] == pytest.approx(((2.0 - 1.0) + (2.5 - 1.1) + (3.0 - 1.2)) / 3)

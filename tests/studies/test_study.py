@@ -146,3 +146,24 @@ def test_the_ray_engine_on_a_local_instance_gives_the_local_results_and_shuts_do
     run_study(StudyConfig(**TINY), tmp_path, engine="ray", workers=2, progress=False)
     assert not ray.is_initialized()
     assert json.loads((tmp_path / "study.json").read_text())["placements"] == reference["placements"]
+
+
+def test_an_ablation_runs_one_study_per_variant_and_tabulates_them(tmp_path):
+    db = tmp_path / "handover.db"
+    rc = handover(["study", "--ablation=planner", "--participants=1", "--trials=2", "--slots=1", "--workers=2",
+                   f"--out={tmp_path}", f"--db={db}", "--no-progress"])
+    rows = json.loads((tmp_path / "ablation.json").read_text())["rows"]
+    assert rc == 0 and [r["variant"] for r in rows] == ["stomp", "stomp-only", "ompl-only"]
+    assert all(r["placements"] == 2 and r["failed"] == 0 for r in rows)
+    table = (tmp_path / "ablation.md").read_text()
+    assert all(f"| {v} |" in table for v in ("stomp", "stomp-only", "ompl-only"))
+    store = Store(db)
+    try:
+        assert [s["config"]["planner"] for s in store.studies()] == ["stomp", "stomp-only", "ompl-only"]
+    finally:
+        store.close()
+
+
+def test_the_features_ablation_is_refused_with_the_reason(tmp_path, capsys):
+    assert handover(["study", "--ablation=features", f"--out={tmp_path}", "--no-progress"]) == 2
+    assert "checkpoints trained on those features" in capsys.readouterr().err
