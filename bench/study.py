@@ -1,6 +1,6 @@
 """Study throughput: placements per CPU-second and per wall second, and the scaling from 1 to N workers.
 
-    python -m bench.study [--participants 2] [--trials 2] [--slots 6] [--workers 1 2]
+    python -m bench.study [--participants 2] [--trials 4] [--slots 6] [--workers 1 2]
 
 Runs the same small study (studies/study, the local engine, the lockstep harness) once per worker
 count. CPU time is this process's plus its reaped worker processes' (``RUSAGE_CHILDREN``), so it
@@ -44,7 +44,7 @@ def measure(config: StudyConfig, workers: int) -> dict:
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--participants", type=int, default=2)
-    ap.add_argument("--trials", type=int, default=2)
+    ap.add_argument("--trials", type=int, default=4)
     ap.add_argument("--slots", type=int, default=6)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     args = ap.parse_args(argv)

@@ -83,6 +83,10 @@ def analyse(rows: list[dict[str, Any]]) -> dict[str, Any]:
         d = np.array([r["min_distance_m"] for r in done if r["mode"] == mode and r.get("min_distance_m") is not None])
         distance[mode] = ({"n": int(d.size), "min": float(d.min()), "p5": float(np.percentile(d, 5)),
                            "median": float(np.median(d))} if d.size else {"n": 0})
+    early = [r for r in pre if r.get("response_time") is not None and r["response_time"] < 0]
+    contact = [r for r in done if r.get("min_distance_m") is not None and r["min_distance_m"] < 0]
+    notes = {"preemptive_left_before_hand_start": len(early), "preemptive_placements": len(pre),
+             "contact_placements": {m: sum(r["mode"] == m for r in contact) for m in ("reactive", "preemptive")}}
     slot_ps = [s[m]["wilcoxon_p"] for s in per_slot for m in TIMES]
     slot_gains = [s[m]["gain_s"] for s in per_slot for m in TIMES]
     every_slot = bool(per_slot) and all(p is not None and p < P_PAPER for p in slot_ps) and \
@@ -96,7 +100,7 @@ def analyse(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "slots_significant_paper": sum(p is not None and p < P_PAPER and g is not None and g > 0
                                        for p, g in zip(slot_ps, slot_gains)),
         "slot_tests": len(slot_ps),
-        "prediction_error": errors, "min_distance_m": distance,
+        "prediction_error": errors, "min_distance_m": distance, "notes": notes,
         "goals": goals(overall, utilisation, errors), "paper": PAPER,
     }
 

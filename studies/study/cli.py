@@ -49,6 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=None, help="worker processes / Ray CPUs (default: all cores)")
     parser.add_argument("--address", default=None, help="ray: an existing cluster (auto, ray://host:10001)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--report-only", action="store_true",
+                        help="run nothing: analyse OUT/study.json again and rewrite its report")
     from studies.study.ablation import ABLATIONS, UNAVAILABLE
 
     parser.add_argument("--ablation", choices=[*ABLATIONS, *UNAVAILABLE], default=None,
@@ -69,6 +71,14 @@ def run(args: argparse.Namespace, settings) -> int:
     from studies.study.report import headline_table
     from studies.study.runner import run_study
 
+    if args.report_only:
+        from studies.study.runner import rewrite_report
+
+        if not (args.out / "study.json").is_file():
+            print(f"{args.out / 'study.json'} does not exist", file=sys.stderr)
+            return 2
+        print(f"report: {rewrite_report(args.out)}")
+        return 0
     try:
         config = config_from_args(args)
     except ValidationError as exc:

@@ -134,7 +134,7 @@ def write_report(rows: list[dict[str, Any]], a: dict[str, Any], config: dict[str
         f"participant seeds {config['participant_seed_base']}..{config['participant_seed_base'] + config['participants'] - 1} "
         "(none in the intent training sets).", "",
         f"Run: engine `{meta.get('engine')}`, {meta.get('workers')} workers, {_fmt(meta.get('wall_s'), '.1f')} s wall, "
-        f"intent checkpoint `{meta.get('checkpoint')}`; compute charged to sim time as fixed latencies "
+        f"intent checkpoint `{meta.get('checkpoint')}` (sha256 {str(meta.get('checkpoint_sha256'))[:12]}); compute charged to sim time as fixed latencies "
         f"(intent {meta.get('intent_charge_s')} s per heatmap, perception {meta.get('perception_charge_s')} s per "
         f"frame, planner {meta.get('planner_charge_s')} s per trajectory).", "",
         "## Headline", "", *headline_table(a), "",
@@ -172,6 +172,16 @@ def write_report(rows: list[dict[str, Any]], a: dict[str, Any], config: dict[str
         "| mode | placements | min | 5th percentile | median |", "|---|---|---|---|---|",
         *[f"| {mode} | {d.get('n', 0)} | {_fmt(d.get('min'))} m | {_fmt(d.get('p5'))} m | {_fmt(d.get('median'))} m |"
           for mode, d in dist.items()], "",
+    ]
+    notes = a.get("notes", {})
+    contact = notes.get("contact_placements", {})
+    lines += [
+        "## Notes", "",
+        f"- {notes.get('preemptive_left_before_hand_start', 0)} of {notes.get('preemptive_placements', 0)} "
+        "preemptive placements have a negative response time: the planner left ready on a prediction made "
+        "before the hand started moving (the metric counts that as gain).",
+        f"- Placements with contact (a negative minimum human-robot distance): {contact.get('reactive', 0)} "
+        f"reactive, {contact.get('preemptive', 0)} preemptive.", "",
     ]
     failures = sorted({r["reason"] for r in rows if r["status"] != "done" and r.get("reason")})
     if failures:

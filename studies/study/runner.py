@@ -68,6 +68,17 @@ def placement_rows(result: dict[str, Any]) -> list[dict[str, Any]]:
              **p["metrics"]} for p in result["placements"]]
 
 
+def rewrite_report(out_dir: Path | str) -> Path:
+    """Analyse ``out_dir/study.json`` again and rewrite its report (after a change of the analysis)."""
+    out_dir = Path(out_dir)
+    data = json.loads((out_dir / "study.json").read_text())
+    analysis = analyse(data["placements"])
+    report = write_report(data["placements"], analysis, data["config"], out_dir, data["run"])
+    data["analysis"] = analysis
+    (out_dir / "study.json").write_text(json.dumps(data, indent=1))
+    return report
+
+
 def run_study(config: StudyConfig, out_dir: Path | str, *, store: Store | None = None, study_id: int | None = None,
               engine: str = "local", workers: int | None = None, address: str | None = None,
               base_settings: dict[str, Any] | None = None, progress: bool = True,
