@@ -71,8 +71,10 @@ def _local(jobs: list[TrialJob], workers: int, stop: threading.Event) -> Iterato
         while pending and not stop.is_set():
             done, pending = wait(pending, timeout=POLL_S, return_when=FIRST_COMPLETED)
             for fut in done:
+                if stop.is_set():
+                    break
                 yield fut.result()
-        complete = not pending
+        complete = not pending and not stop.is_set()
     finally:
         if not complete:  # stopped early: running trials are not waited for (3.11 has no public way)
             for proc in list((pool._processes or {}).values()):
@@ -99,6 +101,8 @@ def _ray(jobs: list[TrialJob], workers: int, address: str | None, stop: threadin
         while pending and not stop.is_set():
             done, pending = ray.wait(pending, num_returns=1, timeout=POLL_S)
             for ref in done:
+                if stop.is_set():
+                    break
                 yield ray.get(ref)
         for ref in pending:  # stopped early
             ray.cancel(ref, force=True)

@@ -167,3 +167,22 @@ def test_an_ablation_runs_one_study_per_variant_and_tabulates_them(tmp_path):
 def test_the_features_ablation_is_refused_with_the_reason(tmp_path, capsys):
     assert handover(["study", "--ablation=features", f"--out={tmp_path}", "--no-progress"]) == 2
     assert "checkpoints trained on those features" in capsys.readouterr().err
+
+
+def test_a_stopped_study_is_marked_aborted_and_leaves_no_worker_behind(tmp_path):
+    import multiprocessing
+    import threading
+
+    from studies.study.runner import StudyStopped
+
+    stop = threading.Event()
+    store = Store(tmp_path / "handover.db")
+    try:
+        with pytest.raises(StudyStopped, match="after 1 of 8 trials"):
+            run_study(StudyConfig(participants=2, trials=4, slots=1), tmp_path, store=store, workers=2,
+                      progress=False, stop=stop, on_trial=lambda res: stop.set())
+        (study,) = store.studies()
+        assert study["status"] == "aborted" and study["trials_done"] == 1
+    finally:
+        store.close()
+    assert multiprocessing.active_children() == []
