@@ -2,7 +2,7 @@
 
 | method and path | what |
 |---|---|
-| POST /studies | start a study (`StudyRequest`: the study's options and ``workers``); 202, 409 while one runs, 422 on bad input |
+| POST /studies | start a study (`StudyRequest`: the study's options and ``workers``); 202, 409 while one runs, 422 on bad input (or no intent checkpoint for its grid) |
 | GET /studies | every study with its progress |
 | GET /studies/{id} | status, progress (trials and placements written), the summary once done |
 | GET /studies/{id}/report | the report, Markdown (409 until the study is done) |
@@ -58,9 +58,13 @@ class StudyManager:
 
     def start(self, req: StudyRequest) -> int:
         """The new study's id; raises `HTTPException` 409 while another one runs."""
-        from studies.study.runner import run_study
+        from studies.study.runner import preflight, run_study
 
         config = StudyConfig(**req.model_dump(exclude={"workers"}))
+        try:
+            preflight(config, self.settings.model_dump(mode="json"))
+        except ValueError as exc:
+            raise HTTPException(422, f"the study cannot run: {exc}") from exc
         with self.lock:
             running = self.store.active_study()
             if running is not None or (self.thread is not None and self.thread.is_alive()):

@@ -5,7 +5,7 @@ and the placements with the same slot index in the two trials are one pair (the 
 same slot, one reactive and one preemptive robot). Per slot index and overall: mean and median of
 each time by mode, the mean paired gain (reactive minus preemptive) and the paired Wilcoxon
 signed-rank test (scipy.stats.wilcoxon, two-sided). The utilisation share is the start-to-grab gain
-over the response gain (the paper: 1.478 s of 1.78 s, 83 %). The prediction error is the paper's:
+over the response gain (the paper: 1.478 s of 1.78 s, 83 %; none without a response gain). The prediction error is the paper's:
 of the last predictive goal before the definitive action, over the preemptive placements that had
 one. The goals are issue 13's (goals, not floors).
 """
@@ -71,7 +71,7 @@ def analyse(rows: list[dict[str, Any]]) -> dict[str, Any]:
         per_slot.append({"idx": idx, "slot": slot, **{m: _time_block(sel, m) for m in TIMES}})
     overall = {m: _time_block(ps, m) for m in TIMES}
     rg, sg = overall["response_time"]["gain_s"], overall["start_to_grab"]["gain_s"]
-    utilisation = sg / rg if rg and sg is not None else None
+    utilisation = sg / rg if rg is not None and rg > 0 and sg is not None else None  # no gain, no share
     pre = [r for r in done if r["mode"] == "preemptive"]
     with_pred = [r for r in pre if r.get("pred_err_cells") is not None]
     errors = {k: _num([r[k] for r in with_pred if r.get(k) is not None]) for k in ERRORS}

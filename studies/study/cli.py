@@ -50,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--address", default=None, help="ray: an existing cluster (auto, ray://host:10001)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--report-only", action="store_true",
-                        help="run nothing: analyse OUT/study.json again and rewrite its report")
+                        help="run nothing: analyse OUT/study.json (or an ablation's) again and rewrite the report")
     from studies.study.ablation import ABLATIONS, UNAVAILABLE
 
     parser.add_argument("--ablation", choices=[*ABLATIONS, *UNAVAILABLE], default=None,
@@ -72,12 +72,16 @@ def run(args: argparse.Namespace, settings) -> int:
     from studies.study.runner import run_study
 
     if args.report_only:
+        from studies.study.ablation import rewrite_ablation
         from studies.study.runner import rewrite_report
 
-        if not (args.out / "study.json").is_file():
-            print(f"{args.out / 'study.json'} does not exist", file=sys.stderr)
+        if (args.out / "ablation.json").is_file():
+            print(f"ablation: {rewrite_ablation(args.out)}")
+        elif (args.out / "study.json").is_file():
+            print(f"report: {rewrite_report(args.out)}")
+        else:
+            print(f"{args.out} has no study.json or ablation.json", file=sys.stderr)
             return 2
-        print(f"report: {rewrite_report(args.out)}")
         return 0
     try:
         config = config_from_args(args)
@@ -95,6 +99,13 @@ def run(args: argparse.Namespace, settings) -> int:
         return 2
     kwargs = {"engine": args.engine, "workers": args.workers, "address": args.address,
               "base_settings": settings.model_dump(mode="json"), "progress": not args.no_progress}
+    from studies.study.runner import preflight
+
+    try:
+        preflight(config, kwargs["base_settings"])
+    except ValueError as exc:
+        print(f"the study cannot run: {exc}", file=sys.stderr)
+        return 2
     if args.ablation:
         return _ablation(args, config, kwargs, settings)
     store = Store(args.db or settings.control.db)

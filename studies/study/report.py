@@ -45,9 +45,9 @@ def figure_times(rows: list[dict[str, Any]], slots: list[dict[str, Any]], path: 
             ax = axes[row][col]
             data = [[r[metric] for r in done if r["idx"] == s["idx"] and r["mode"] == mode
                      and r.get(metric) is not None] for mode in ("reactive", "preemptive")]
-            data = [d if d else [np.nan] for d in data]
-            ax.boxplot(data, tick_labels=["R", "P"], widths=0.6, medianprops={"color": "goldenrod"})
-            ax.plot([1, 2], [np.nanmean(d) for d in data], "o", color="tab:blue", ms=4)
+            ax.boxplot([d or [np.nan] for d in data], tick_labels=["R", "P"], widths=0.6,
+                       medianprops={"color": "goldenrod"})
+            ax.plot([1, 2], [np.mean(d) if d else np.nan for d in data], "o", color="tab:blue", ms=4)
             if row == 0:
                 ax.set_title(f"{s['slot'][0]},{s['slot'][1]}", fontsize=9)
             if col == 0:
@@ -66,9 +66,11 @@ def figure_errors(rows: list[dict[str, Any]], path: Path) -> None:
     fig, axes = plt.subplots(1, 4, figsize=(10, 3.6))
     rng = np.random.default_rng(0)
     for ax, (key, label) in zip(axes, panels):
-        vals = [r[key] for r in pre if r.get(key) is not None] or [np.nan]
-        ax.boxplot([vals], tick_labels=[label], widths=0.5, medianprops={"color": "goldenrod"})
-        ax.plot([1], [np.nanmean(vals)], "o", color="tab:blue", ms=4)
+        vals = [r[key] for r in pre if r.get(key) is not None]
+        ax.boxplot([vals or [np.nan]], tick_labels=[label], widths=0.5, medianprops={"color": "goldenrod"})
+        if not vals:
+            continue
+        ax.plot([1], [np.mean(vals)], "o", color="tab:blue", ms=4)
         if key == "pred_err_m":
             ax.plot(1 + rng.normal(0, 0.05, len(vals)), vals, ".", color="gray", alpha=0.4, ms=3)
     axes[0].set_ylabel("error of the last predictive goal")

@@ -42,6 +42,21 @@ def sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def preflight(config: StudyConfig, base_settings: dict[str, Any] | None = None) -> None:
+    """Raise ValueError (with the reason) when the study cannot run: settings that do not validate, or
+    no intent checkpoint for its grid (or one trained on other cells)."""
+    from pydantic import ValidationError
+
+    from services.intent.predictor import IntentPredictor
+    from studies.study.config import settings_overrides
+
+    try:
+        settings = Settings(**settings_overrides(config, base_settings))
+        IntentPredictor(settings)
+    except (ValidationError, FileNotFoundError) as exc:
+        raise ValueError(str(exc)) from exc
+
+
 def snapshot_checkpoint(base: dict[str, Any], out_dir: Path) -> tuple[dict[str, Any], Path, str]:
     """``base`` with ``intent.checkpoint`` pointing at the model every trial will use (a copy in
     ``out_dir`` of the shipped one, or the one given), that path and its sha256."""
@@ -95,6 +110,7 @@ def run_study(config: StudyConfig, out_dir: Path | str, *, store: Store | None =
                                       config.placements, str(out_dir))
     t0 = time.perf_counter()
     try:
+        preflight(config, base_settings)
         base, checkpoint, digest = snapshot_checkpoint(dict(base_settings or {}), out_dir)
         jobs = plan(config, base)
         jobs = [job.with_checkpoint(digest) for job in jobs]

@@ -178,9 +178,12 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
             return {"job": job, "status": "failed", "placements": [], "counters": {},
                     "reason": f"intent checkpoint {path} is not the one the study resolved (sha256 {digest})"}
     camera = settings.perception.source == "camera" or settings.perception.detection.source == "camera"
-    sim = Simulator(settings, cameras=camera)
-    harness = Lockstep(settings, sim, planner=build_planner(settings, job.planner),
-                       intent_latency=INTENT_CHARGE_S, perception_latency=PERCEPTION_CHARGE_S)
+    try:
+        harness = Lockstep(settings, Simulator(settings, cameras=camera), planner=build_planner(settings, job.planner),
+                           intent_latency=INTENT_CHARGE_S, perception_latency=PERCEPTION_CHARGE_S)
+    except Exception as exc:  # noqa: BLE001 - e.g. no rendering for camera mode: this trial fails, with the reason
+        return {"job": job, "status": "failed", "placements": [], "counters": {},
+                "reason": f"the harness could not be built: {type(exc).__name__}: {exc}"}
     placements: list[dict[str, Any]] = []
     status, reason = "done", None
     try:

@@ -38,6 +38,8 @@ def client(tmp_path):
     ({"perception": "lidar"}, "perception"),
     ({"colour": "red"}, "colour"),
     ({"participant_seed_base": 3_200_000}, "training"),
+    ({"grid": [7, 7]}, "no shipped intent checkpoint for a 7x7 grid"),
+    ({"grid": [1, 50]}, "grid sides"),
 ])
 def test_bad_study_parameters_get_422_with_the_reason(client, body, where):
     r = client.post("/studies", json=body, headers=AUTH)
