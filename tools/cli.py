@@ -37,17 +37,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         add_config_arguments(cmd)
         if name == "demo":
             cmd.add_argument("--slots", type=int, default=5, help="placements per trial (default 5)")
-    from studies.study.cli import __doc__ as study_doc, add_arguments as add_study_arguments
+    # listed here; parsed by studies/study/cli.py, imported only for it (the planner stack is slow to import)
+    sub.add_parser("study", add_help=False, help="the case study (handover study --help)")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["study"]:
+        from studies.study.cli import main as study_main
 
-    study = sub.add_parser("study", description=study_doc, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_study_arguments(study)
-    add_config_arguments(study)
+        return study_main(argv[1:], prog="handover study")
     args = parser.parse_args(argv)
     settings = settings_from_args(args)
-    if args.command == "study":
-        from studies.study.cli import run as run_study
-
-        return run_study(args, settings)
     stack = Stack(settings)
 
     if args.command == "router":

@@ -37,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     fields = StudyConfig.model_fields
     for name in OPTIONS:
         f, flag = fields[name], "--" + name.replace("_", "-")
-        help_ = f"{f.description} (default {f.default})"
+        help_ = f"{f.description} (default {'the settings' if f.default is None else f.default})"
         if name in ("perception", "planner"):
             parser.add_argument(flag, choices=f.annotation.__args__, default=None, help=help_)
         else:
@@ -139,10 +139,10 @@ def _ablation(args: argparse.Namespace, config, kwargs: dict[str, Any], settings
     return 1 if any(r["failed"] for r in rows) else 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None, prog: str = "python -m studies.study") -> int:
     from shared.runtime.config import add_config_arguments, settings_from_args
 
-    parser = argparse.ArgumentParser(prog="python -m studies.study", description=__doc__,
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
     add_config_arguments(parser)
