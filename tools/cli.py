@@ -5,6 +5,7 @@
   handover status   supervisord's view and each service's liveliness, heartbeat and counters
   handover router   run a loopback Zenoh router in this process (what supervisord runs)
   handover demo     the main job: up, a preemptive and a reactive trial over HTTP, metrics, down
+  handover study    the paper's case study in lockstep on all cores (or Ray): store, JSON, report
 
 Every command takes --config FILE and --set section.field=value (see shared/runtime/config.py).
 """
@@ -36,6 +37,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         add_config_arguments(cmd)
         if name == "demo":
             cmd.add_argument("--slots", type=int, default=5, help="placements per trial (default 5)")
+    # listed here; parsed by studies/study/cli.py, imported only for it (the planner stack is slow to import)
+    sub.add_parser("study", add_help=False, help="the case study (handover study --help)")
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["study"]:
+        from studies.study.cli import main as study_main
+
+        return study_main(argv[1:], prog="handover study")
     args = parser.parse_args(argv)
     settings = settings_from_args(args)
     stack = Stack(settings)
