@@ -3,7 +3,10 @@
 Effects, all from `SensingConfig` and seeded: AR(1)-correlated keypoint noise (pose estimators'
 errors persist over frames), head-orientation noise as a small random rotation, keypoints that go
 missing, whole frames lost, palm and elbow swapped, and a latency (the measurement output at input
-time t describes the person at t - latency). No Zenoh here.
+time t describes the person at t - latency, to within half an input period: the simulator's
+skeletons come on its 2 ms physics grid, 32 or 34 ms apart at 30 Hz, and an exact cut at a 33 ms
+latency would find nothing new after every 32 ms interval and lose a third of the frames). No Zenoh
+here.
 """
 from __future__ import annotations
 
@@ -33,6 +36,7 @@ class SensingModel:
         self._noise = np.zeros((len(_POINTS), 3))
         self._rot_noise = np.zeros(3)
         self._noise_t: float | None = None
+        self._input_t: float | None = None
         self.counters = {"lost_frames": 0, "dropped_keypoints": 0, "swaps": 0}
 
     def _ar1(self, state: np.ndarray, sigma: float, dt: float | None) -> np.ndarray:
@@ -47,7 +51,9 @@ class SensingModel:
         if self._buffer and sk.t < self._buffer[-1].t:
             self.reset(None)  # time went back: a new run
         self._buffer.append(sk)
-        due = sk.t - self.config.latency_s + 1e-9
+        slack = 0.5 * (sk.t - self._input_t) if self._input_t is not None and sk.t > self._input_t else 0.0
+        self._input_t = sk.t
+        due = sk.t - self.config.latency_s + slack + 1e-9
         measured = None
         while self._buffer and self._buffer[0].t <= due:
             measured = self._buffer.popleft()

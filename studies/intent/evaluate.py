@@ -96,7 +96,7 @@ def _within(d: np.ndarray) -> np.ndarray:
 def score(runs: list[LiveRun], ds: SessionSet, gamma: float, rule: str = "paper", mirrored: bool = False) -> dict[str, Any]:
     """The metrics of the module docstring over every placement and rest frame of ``ds``."""
     cells = true_cells(ds, mirrored)
-    errs, tols, trig, trig_ok = [], [], [], []
+    errs, tols, trig, trig_ok, trig_err = [], [], [], [], []
     rest_frames = rest_hits = 0
     for s, run in enumerate(runs):
         t, sc = run.t, run.score[rule]
@@ -114,6 +114,7 @@ def score(runs: list[LiveRun], ds: SessionSet, gamma: float, rule: str = "paper"
                 k = window[0]
                 trig.append((t[k] - start) / (arrive - start))
                 trig_ok.append(bool(_within(run.cell[k] - cells[p])))
+                trig_err.append(float(np.hypot(*(run.cell[k] - cells[p]))))
             else:
                 trig.append(np.inf)
         rest_frames += int(rest.sum())
@@ -126,6 +127,7 @@ def score(runs: list[LiveRun], ds: SessionSet, gamma: float, rule: str = "paper"
     out["trigger"] = {"gamma": gamma, "rule": rule, "median_fraction": float(np.median(trig)),
                       "triggered_before_release": float(fired.mean()),
                       "within_tol": float(np.mean(trig_ok)) if trig_ok else float("nan"),
+                      "mean_err_cells": float(np.mean(trig_err)) if trig_err else float("nan"),
                       "before_hand_moved": float((trig < 0).mean())}
     out["rest_false_trigger_rate"] = rest_hits / max(rest_frames, 1)
     return out
@@ -211,11 +213,13 @@ def rest_table(rests: dict[str, list[LiveRun]], gamma: float) -> str:
 def curve_table(families: list[Family], gammas: list[float], rule: str) -> str:
     ds = SessionSet.concat([f.ds for f in families if not f.mirrored])
     runs = [r for f in families if not f.mirrored for r in f.runs]
-    lines = ["| gamma | first trigger, median fraction | triggered before the release | triggers within tol. "
-             "| before the hand moved | rest frames above gamma |", "|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| gamma | first trigger, median fraction of the reach | triggered before the release "
+             "| error at the trigger (cells) | triggers within tol. | before the hand moved | rest frames above gamma |",
+             "|---:|---:|---:|---:|---:|---:|---:|"]
     for row in curve(runs, ds, gammas, rule):
         lines.append(f"| {row['gamma']:.2f} | {_fraction(row['median_fraction'])} | {row['triggered_before_release']:.0%} "
-                     f"| {row['within_tol']:.0%} | {row['before_hand_moved']:.0%} | {row['rest_false_trigger_rate']:.2%} |")
+                     f"| {row['mean_err_cells']:.2f} | {row['within_tol']:.0%} | {row['before_hand_moved']:.0%} "
+                     f"| {row['rest_false_trigger_rate']:.2%} |")
     return "\n".join(lines) + "\n"
 
 

@@ -36,16 +36,20 @@ from studies.person import PersonSource
 
 GENERATOR_VERSION = 1
 #: the family labels training sees (`PersonStyle.families`); every other label of these dimensions is
-#: held out (the gaze family, eyes or head, is not: both are trained on)
+#: held out. Hovering rests are trained on: a hand held still above the grid looks like a placement
+#: about to land, and a model that never saw one measured confident about it in every 30 s rest
+#: (docs/intent-evaluation.md, "How to read it").
 CORE: dict[str, tuple[str, ...]] = {
-    "stature": ("mid",), "side": ("right",), "rest": ("table", "lap", "holding"), "reach": ("minjerk",),
+    "stature": ("mid",), "side": ("right",), "rest": ("table", "hover", "hover_grid", "holding"),
+    "reach": ("minjerk",), "gaze": ("head",),
 }
 #: each held-out family: the core population with one dimension moved outside it
 HELD_OUT: dict[str, dict[str, tuple[str, ...]]] = {
     "stature extremes": {"stature": ("short", "tall")},
     "left-handed": {"side": ("left",)},
-    "hovering rests": {"rest": ("hover", "hover_grid")},
+    "rests in the lap": {"rest": ("lap",)},
     "skewed reaches": {"reach": ("skewed",)},
+    "eyes-only gaze": {"gaze": ("eyes",)},
 }
 #: every rest style of the population, each as likely as another when a set asks for several
 REST_STYLES = RESTS
@@ -85,7 +89,7 @@ def family_spec(name: str) -> dict[str, tuple[str, ...]]:
 
 
 SETS: dict[str, SetSpec] = {
-    "train": SetSpec(participants=110, placements=8, seed=31),
+    "train": SetSpec(participants=200, placements=8, seed=31),
     "val": SetSpec(participants=16, placements=8, seed=32),
     "test": SetSpec(participants=16, placements=8, seed=33),
     **{f"test:{name}": SetSpec(participants=16, placements=8, seed=34 + k, families=family_spec(name))
@@ -137,6 +141,15 @@ class SessionSet:
 
     def families(self, s: int) -> dict[str, str]:
         return self.meta["families"][s]
+
+    def head(self, count: int) -> "SessionSet":
+        """The first ``count`` sessions (with their placements)."""
+        count = min(int(count), len(self))
+        end = int(self.offsets[count])
+        keep = self.placement_session < count
+        return SessionSet(self.f[:end], self.valid[:end], self.t[:end], self.offsets[:count + 1], self.participant[:count],
+                          self.placement_session[keep], self.cell[keep], self.times[keep], dict(self.grid),
+                          {**self.meta, "families": self.meta["families"][:count]})
 
     def save(self, path: str | Path) -> None:
         path = Path(path)

@@ -13,8 +13,10 @@ What the model is trained on, and why:
   hovering or fidgeting hand may keep it from resting, so a sequence starts anywhere from the
   previous placement's release to just before the hand moves, and ends ``tail_s`` after the
   release; rest-only sequences (from the rests of the sessions) are added, labelled zero;
-- labels: the paper's Gaussian around the true cell times c = 1 - exp(-5 tau / T), with tau and T
-  counted from the moment the hand starts moving (the frames before carry no placement: zero);
+- labels: the paper's Gaussian around the true cell times c = 1 - exp(-5 tau / T), with tau counted
+  from the moment the hand starts moving and T the reach (start to the cube touching the table: the
+  paper's trajectory), held until ``tail_s`` after the release; the frames before the hand moves
+  carry no placement (zero);
 - loss: the paper's sum over frames of c times the squared error summed over the cells, plus the
   same squared error on the frames without a placement, weighted ``rest_weight`` (the paper's
   weight c is ~0 there, which would leave the model free to be confident at rest);
@@ -117,11 +119,10 @@ def frame_targets(st: Stream, cfg: TrainConfig) -> tuple[np.ndarray, np.ndarray,
     T = len(st.t)
     which = np.full(T, -1, np.int64)
     c = np.zeros(T)
-    for p, (_, start, _, release, _) in enumerate(st.times):
-        end = release + cfg.tail_s
-        inside = (st.t >= start) & (st.t <= end)
+    for p, (_, start, arrive, release, _) in enumerate(st.times):
+        inside = (st.t >= start) & (st.t <= release + cfg.tail_s)
         which[inside] = p
-        c[inside] = confidence(st.t[inside] - start, end - start)
+        c[inside] = confidence(st.t[inside] - start, arrive - start)
     weight = np.where(which >= 0, c, cfg.rest_weight)
     return which, c, weight
 
@@ -252,6 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="train the intent model on recorded sessions")
     ap.add_argument("--train", default="train", help="session set to train on (studies/intent/sessions.py SETS)")
     ap.add_argument("--val", default="val", help="session set for early stopping")
+    ap.add_argument("--sessions", type=int, default=None, help="train on the first N sessions of the set only")
     ap.add_argument("--cache", type=Path, default=Path("var/intent/sessions"), help="cache of recorded sets")
     ap.add_argument("--out", type=Path, default=Path("var/intent/model.pt"))
     ap.add_argument("--threads", type=int, default=1)
@@ -269,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg.history, cfg.decay = settings.intent.history, settings.intent.decay
     progress = not args.no_progress
     train = load_or_generate(args.train, settings, args.cache, progress)
+    if args.sessions is not None:
+        train = train.head(args.sessions)
     val = load_or_generate(args.val, settings, args.cache, progress)
     info = {"train": args.train, "val": args.val, "seed": train.meta.get("seed"), "sources": train.meta.get("sources"),
             "n_train_sessions": len(train), "n_train_placements": len(train.cell), "n_val_sessions": len(val)}

@@ -48,3 +48,10 @@ def test_a_named_set_is_recorded_once_then_read_from_its_cache(tmp_path):
     again = load_or_generate("tiny", Settings(), tmp_path, progress=False)
     np.testing.assert_array_equal(first.f, again.f)
     assert list(tmp_path.iterdir()) == files
+
+
+def test_the_head_of_a_set_is_its_first_sessions_with_their_placements(sessions):
+    two = sessions.head(2)
+    assert len(two) == 2 and len(two.cell) == len(sessions.placements(0)) + len(sessions.placements(1))
+    np.testing.assert_array_equal(two.f, sessions.f[: sessions.offsets[2]])
+    assert two.meta["families"] == sessions.meta["families"][:2]

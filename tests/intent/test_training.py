@@ -17,7 +17,7 @@ def stream_of(times, seconds=20.0, cells=((2, 3),)):
     return Stream(x=np.zeros((len(t), 4), np.float32), t=t, cells=np.array(cells), times=np.array(times, float))
 
 
-def test_labels_are_zero_until_the_hand_moves_then_ramp_with_the_papers_confidence_until_after_release():
+def test_labels_are_zero_until_the_hand_moves_then_ramp_with_the_papers_confidence_over_the_reach():
     # request 2.0, hand moves at 2.3, arrives 3.3, lets go 3.5, back at rest 4.4; tail 0.4 s
     st = stream_of([[2.0, 2.3, 3.3, 3.5, 4.4]], seconds=6.0)
     cfg = TrainConfig(tail_s=0.4, rest_weight=0.7)
@@ -25,7 +25,7 @@ def test_labels_are_zero_until_the_hand_moves_then_ramp_with_the_papers_confiden
     moving = (st.t >= 2.3) & (st.t <= 3.9)
     assert (which[moving] == 0).all() and (which[~moving] == -1).all()
     k = int(np.searchsorted(st.t, 3.1))
-    assert c[k] == pytest.approx(1 - np.exp(-5 * (st.t[k] - 2.3) / 1.6))
+    assert c[k] == pytest.approx(1 - np.exp(-5 * (st.t[k] - 2.3) / 1.0))  # T: the reach, 2.3 to 3.3
     assert (weight[moving] == c[moving]).all() and (weight[~moving] == 0.7).all()
 
 

@@ -86,3 +86,14 @@ def test_the_noisy_head_normal_stays_a_unit_vector():
     for kp in kept:
         assert abs(np.linalg.norm(kp.head_normal) - 1) < 1e-9
     np.testing.assert_allclose(x_axis(FACING_MINUS_X), [-1, 0, 0], atol=1e-12)
+
+
+def test_skeletons_on_the_physics_grid_32_or_34_ms_apart_each_give_one_measurement_a_latency_old():
+    # the simulator's 30 Hz skeletons land on its 2 ms steps; an exact 33 ms cut used to lose a third
+    cfg = SensingConfig(keypoint_noise_m=0, head_noise_deg=0, dropout_prob=0, frame_drop_prob=0,
+                        swap_prob=0, latency_s=0.033)
+    model = SensingModel(cfg)
+    times = [round(k / 30 / 0.002) * 0.002 for k in range(300)]
+    out = [model.step(_sk(t)) for t in times]
+    assert all(kp is not None for kp in out[1:])
+    assert all(kp.t == times[k - 1] for k, kp in enumerate(out) if k >= 1)  # the frame before: ~33 ms old
