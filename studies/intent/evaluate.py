@@ -296,6 +296,13 @@ NOTES = """## How to read it
   half of the placements triggered before their release.
 - A rest frame is one outside every placement's request..done; the 30 s rests are separate sessions
   with no placement, one table row per rest style (fidgets included).
+- Why hovering rests are not a held-out family: a model trained without them (hover styles held out,
+  everything else as here) was quiet in every 30 s rest of the other styles but passed gamma in 6 of
+  6 rests with the hand hovering over the grid (max p_hat 0.52, 56 % of their frames), and its
+  hovering family fired at a median 0.05 of the reach with 59 % of the triggers within tolerance: a
+  hand held still above a cell is what a placement about to land looks like, unless the model has
+  seen people rest that way. So they are trained on, and a rest in the lap (the hand rising from
+  below the table edge) is the held-out rest instead.
 - The data are simulated people (services/robot_sim/person_style.py) seen through perception's
   truth-mode sensing model, not the paper's recordings.
 """
