@@ -13,7 +13,7 @@ restricted to families (`PersonStyle.draw(seed, within=...)`, `PersonStyle.famil
 the part of the population the model is trained on; each of ``HELD_OUT`` moves one dimension to a
 part that training never sees.
 
-    python -m studies.intent.sessions --set train --out var/intent/sessions/train_5x10.npz
+    python -m studies.intent.sessions --name train --out var/intent/sessions/train_5x10.npz
 """
 from __future__ import annotations
 
@@ -266,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     from shared.runtime.config import add_config_arguments, settings_from_args
 
     ap = argparse.ArgumentParser(description="record a set of sessions through perception's truth path")
-    ap.add_argument("--set", dest="name", choices=sorted(SETS), default="train")
+    ap.add_argument("--name", choices=sorted(SETS), default="train", help="the set to record")
     ap.add_argument("--out", type=Path, required=True)
     add_config_arguments(ap)
     args = ap.parse_args(argv)

@@ -9,7 +9,7 @@ torch.set_num_threads(1)
 
 
 def test_record_then_train_writes_a_set_and_a_checkpoint_with_its_configuration(tmp_path, capsys):
-    assert sessions.main(["--set", "tiny", "--out", str(tmp_path / "tiny.npz")]) == 0
+    assert sessions.main(["--name", "tiny", "--out", str(tmp_path / "tiny.npz")]) == 0
     assert sessions.SessionSet.load(tmp_path / "tiny.npz").meta["generator"] == "studies.intent.sessions"
     out = tmp_path / "model.pt"
     assert train.main(["--train", "tiny", "--val", "tiny", "--cache", str(tmp_path / "cache"), "--out", str(out),
