@@ -33,6 +33,7 @@ from services.control.metrics import summarize
 from services.control.store import Store
 from services.control.studies import StudyManager, studies_router
 from services.control.trials import TrialRunner, TrialSpec, random_slots
+from services.robot_sim.person_style import PersonStyle
 from shared.runtime.config import Settings
 
 
@@ -55,6 +56,13 @@ class TrialRequest(BaseModel):
     slot_count: int = Field(11, ge=1, le=200, description="number of random slots when `slots` is not given")
     seed: int = Field(0, ge=0, le=MAX_SEED, description="seed of the random slots and of each placement's irregularities")
     sim_rate: float = Field(1.0, ge=0.1, le=100, allow_inf_nan=False, description="sim seconds per wall second")
+
+    @field_validator("style")
+    @classmethod
+    def _a_style_the_simulator_takes(cls, v: dict[str, Any]) -> dict[str, Any]:
+        # the simulator applies the same check at reset; here it becomes a 422 instead of a failed trial
+        PersonStyle().with_overrides(v)  # ValueError (unknown field, wrong value) -> 422 with its message
+        return v
 
     @field_validator("slots")
     @classmethod

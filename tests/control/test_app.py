@@ -102,6 +102,9 @@ def wait_finished(runner, store, trial_id, timeout=10.0):
     ({"mode": "reactive", "slot_count": 0}, "slot_count"),
     ({"mode": "reactive", "participant_seed": -2}, "participant_seed"),
     ({"slots": [[1, 1]]}, "mode"),
+    ({"mode": "reactive", "style": {"wingspan": 2.0}}, "unknown style field 'wingspan'"),
+    ({"mode": "reactive", "style": {"rest": "standing"}}, "style.rest"),
+    ({"mode": "reactive", "style": {"p_hesitate": 1.5}}, "style.p_hesitate is a probability"),
 ])
 def test_invalid_trial_requests_get_422_with_a_clear_message_and_store_nothing(client, store, workcell, body, fragment):
     r = client.post("/trials", json=body, headers=AUTH)
