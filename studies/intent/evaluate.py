@@ -191,9 +191,9 @@ def targets_table(families: list[Family], gamma: float, rule: str) -> tuple[str,
         sc = score(fam.runs, fam.ds, gamma, rule, fam.mirrored)
         tr = sc["trigger"]
         checks = [(f"{sc['release']['mean_err_cells']:.2f}", sc["release"]["mean_err_cells"] <= 0.5),
-                  (f"{sc['75%']['within_tol']:.0%}", sc["75%"]["within_tol"] >= 0.9),
+                  (f"{sc['75%']['within_tol']:.1%}", sc["75%"]["within_tol"] >= 0.9),
                   (_fraction(tr["median_fraction"]), tr["median_fraction"] <= 0.5),
-                  (f"{tr['within_tol']:.0%}", tr["within_tol"] >= 0.9),
+                  (f"{tr['within_tol']:.1%}", tr["within_tol"] >= 0.9),
                   (f"{sc['rest_false_trigger_rate']:.2%}", sc["rest_false_trigger_rate"] <= 0.01)]
         all_met &= all(ok for _, ok in checks)
         lines.append(f"| {fam.name} | " + " | ".join(f"{v} {'yes' if ok else 'NO'}" for v, ok in checks) + " |")
