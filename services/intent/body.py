@@ -18,7 +18,8 @@ filled in. Until the window holds a sample, the current sample is its own refere
 
 `mirror_frames` is the left/right mirror of world-frame frames about the grid's centre line
 (``grid.y_center``): a right-handed person's frames mirrored are a left-handed person's, and the
-target cell (i, j) becomes (i, m - 1 - j). Training uses it to see both hands equally often.
+target cell (i, j) becomes (i, m - 1 - j) (`mirror_cells`). Training uses it to see both hands
+equally often.
 """
 from __future__ import annotations
 
@@ -109,3 +110,8 @@ def mirror_frames(f: np.ndarray, y_center: float) -> np.ndarray:
     out[..., _DIRECTION_Y] = -out[..., _DIRECTION_Y]
     return out
 
+
+def mirror_cells(cells: np.ndarray, m: int) -> np.ndarray:
+    """Cells (i, j) of int[..., 2] mirrored with the frames: (i, m - 1 - j) on an n x m grid."""
+    cells = np.asarray(cells)
+    return np.stack([cells[..., 0], m - 1 - cells[..., 1]], -1)

@@ -107,9 +107,7 @@ class IntentPredictor:
         if msg.layout != self.ckpt.layout:
             self._skip(f"feature layout {msg.layout}, the model was trained on layout {self.ckpt.layout}")
             return None
-        went_back = self.last_t is not None and msg.t < self.last_t
-        if went_back and self.body is not None:
-            self.body.reset()
+        went_back = self.last_t is not None and msg.t < self.last_t  # the body frame forgets the person itself
         if self.last_t is None or went_back or msg.t - self.last_t > self.gap_reset_s:
             self.reset()
         elif self._resting(msg):

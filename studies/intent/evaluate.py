@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from services.intent.body import mirror_frames
+from services.intent.body import mirror_cells, mirror_frames
 from services.intent.checkpoint import DEFAULT_CHECKPOINT, Checkpoint
 from services.intent.predictor import IntentPredictor
 from shared.contract.messages import Features
@@ -61,6 +61,11 @@ def concentration(p_bar: np.ndarray, cell: tuple[int, int], tol: tuple[int, int]
     return float(box / max(float(p_bar.sum()), 1e-9))
 
 
+def settings_for(ckpt: Checkpoint) -> Settings:
+    """Default settings on the grid the checkpoint was trained for."""
+    return Settings(grid={k: ckpt.grid[k] for k in ("n", "m", "cell", "x0", "y_center", "table_z") if k in ckpt.grid})
+
+
 def run_session(predictor: IntentPredictor, t: np.ndarray, f: np.ndarray, valid: np.ndarray, layout: int) -> LiveRun:
     cells, paper, conc = [], [], []
     for tk, fk, vk in zip(t, f, valid):
@@ -74,8 +79,7 @@ def run_session(predictor: IntentPredictor, t: np.ndarray, f: np.ndarray, valid:
 
 def run_live(ckpt: Checkpoint, ds: SessionSet, settings: Settings | None = None, mirrored: bool = False) -> list[LiveRun]:
     """Every session of ``ds`` through a fresh predictor (``mirrored``: its frames mirrored first)."""
-    settings = settings or Settings(grid={k: ckpt.grid[k] for k in ("n", "m", "cell", "x0", "y_center", "table_z")
-                                          if k in ckpt.grid})
+    settings = settings or settings_for(ckpt)
     runs = []
     for s in range(len(ds)):
         sl = ds.frames(s)
@@ -85,8 +89,7 @@ def run_live(ckpt: Checkpoint, ds: SessionSet, settings: Settings | None = None,
 
 
 def true_cells(ds: SessionSet, mirrored: bool = False) -> np.ndarray:
-    m = ds.shape[1]
-    return np.stack([ds.cell[:, 0], m - 1 - ds.cell[:, 1]], 1) if mirrored else ds.cell
+    return mirror_cells(ds.cell, ds.shape[1]) if mirrored else ds.cell
 
 
 def _within(d: np.ndarray) -> np.ndarray:
@@ -243,7 +246,7 @@ def write_doc(path: Path, ckpt: Checkpoint, ckpt_name: str, families: list[Famil
               gamma: float) -> bool:
     held_out = [f for f in families if f.name.startswith("held out")]
     targets, met = targets_table(held_out, gamma, "paper")
-    tr, info = ckpt.train, ckpt.dataset
+    info = ckpt.dataset
     gammas = [round(g, 2) for g in np.arange(0.1, 0.71, 0.05)]
     lines = [
         "# Intent model: evaluation on people it has never seen",
@@ -321,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     ckpt = Checkpoint.load(args.checkpoint)
-    settings = Settings(grid={k: ckpt.grid[k] for k in ("n", "m", "cell", "x0", "y_center", "table_z") if k in ckpt.grid})
+    settings = settings_for(ckpt)
     gamma = settings.planner.gamma if args.gamma is None else args.gamma
     families, rests = evaluate(ckpt, settings, args.cache, not args.no_progress)
     print(family_table(families, gamma, "paper"))

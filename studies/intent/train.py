@@ -36,7 +36,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from services.intent.body import BodyFrame, mirror_frames
+from services.intent.body import BodyFrame, mirror_cells, mirror_frames
 from services.intent.checkpoint import Checkpoint
 from services.intent.labels import confidence, gaussian_label, placement_loss
 from services.intent.model import FeatureNormalizer, build_model
@@ -100,13 +100,13 @@ def body_frames(ds: SessionSet, s: int, window_s: float, mirrored: bool = False)
 def streams(ds: SessionSet, norm: FeatureNormalizer | None, cfg: TrainConfig, mirror: bool
             ) -> tuple[list[Stream], FeatureNormalizer]:
     """Every session (and its mirror image) as model inputs; fits the normaliser when none is given."""
-    n, m = ds.shape
+    m = ds.shape[1]
     raw = []
     for s in range(len(ds)):
         cells = ds.cell[ds.placements(s)]
         for mirrored in ((False, True) if mirror else (False,)):
             f, valid = body_frames(ds, s, cfg.body_window_s, mirrored)
-            c = np.stack([cells[:, 0], m - 1 - cells[:, 1]], 1) if mirrored else cells
+            c = mirror_cells(cells, m) if mirrored else cells
             raw.append((f, valid, ds.t[ds.frames(s)], c, ds.times[ds.placements(s)]))
     if norm is None:
         norm = FeatureNormalizer.fit(np.concatenate([r[0] for r in raw]), np.concatenate([r[1] for r in raw]),
