@@ -10,7 +10,8 @@ and ``metrics`` (validation/test figures written by training).
 
 `find_checkpoint` resolves the checkpoint a service should use: ``intent.checkpoint`` when set, else
 the shipped ``checkpoints/default.pt`` when its grid matches, else ``checkpoints/grid_<n>x<m>.pt``.
-`cue_checkpoint` names the shipped models of one cue only (``checkpoints/<cue>_<n>x<m>.pt``, trained
+``default.pt`` is trained on the whole simulated population; ``core_5x10.pt`` (`CORE_CHECKPOINT`) on
+its core part only, for the held-out evaluation. `cue_checkpoint` names the shipped models of one cue only (``checkpoints/<cue>_<n>x<m>.pt``, trained
 with ``--features gesture`` or ``gaze``), which the case study's features ablation runs.
 """
 from __future__ import annotations
@@ -26,6 +27,9 @@ from services.intent.model import FeatureNormalizer, build_model
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "default.pt"
+#: the shipped recipe trained on the core population only: the model of the held-out evaluation
+#: (studies/intent/evaluate.py), which never saw a held-out family; services do not use it
+CORE_CHECKPOINT = CHECKPOINT_DIR / "core_5x10.pt"
 
 
 @dataclass

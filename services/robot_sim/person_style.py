@@ -20,12 +20,12 @@ import numpy as np
 
 from services.robot_sim import anthropometry as anthro
 
-RESTS = ("table", "hover", "hover_grid", "lap", "holding")
+RESTS = ("table", "hover", "hover_grid", "grid", "lap", "holding")
 PROFILES = ("minjerk", "skewed")
-#: no published frequencies; every realistic style is common. "hover_grid" is 0 by default: the
-#: simulated person rests until the next placement, and a hand over the grid keeps the robot from
-#: grasping the near cells for as long as it rests (the planner keeps its margin); ask for it.
-REST_WEIGHTS = {"table": 0.40, "hover": 0.20, "hover_grid": 0.0, "lap": 0.15, "holding": 0.25}
+#: no published frequencies; every realistic style is common. "hover_grid" and "grid" are 0 by
+#: default: the simulated person rests until the next placement, and a hand over the grid keeps the
+#: robot from grasping the near cells for as long as it rests (the planner keeps its margin); ask for them.
+REST_WEIGHTS = {"table": 0.40, "hover": 0.20, "hover_grid": 0.0, "grid": 0.0, "lap": 0.15, "holding": 0.25}
 P_LEFT = 0.10  # about 10 % of adults are left-handed (Papadatou-Pastou et al. 2020)
 P_SKEWED = 0.35  # share of participants whose reaches peak early (a stated choice: a sizeable minority)
 EYES_GAIN = 0.5  # head yaw gain below which a participant moves mainly the eyes ("eyes" family)
@@ -36,7 +36,7 @@ _POSITIVE = {"stature", "upper_arm", "forearm", "spine", "neck", "shoulder_half_
              "withdraw_s", "lead", "head_move_s"}
 _BODY = ("upper_arm", "forearm", "spine", "neck", "shoulder_half_width")
 _RANGES = {"stature": (1.0, 2.3), "approach_skew": (0.0, 0.9), "skew_power": (1.0, 3.0), "fidget_amp": (0.0, 0.15),
-           "fidget_rate": (0.0, 60.0), "drift": (0.0, 0.05), "rest_height": (0.0, 0.3), "head_yaw_gain": (0.0, 1.0)}
+           "fidget_rate": (0.0, 60.0), "drift": (0.0, 0.05), "rest_height": (0.0, 0.3), "grid_inset": (0.0, 0.2), "head_yaw_gain": (0.0, 1.0)}
 _NON_NEGATIVE = {"reach_sd", "lead_sd", "arc", "path_noise", "scatter", "dwell_s", "head_move_s", "head_noise_deg",
                  "head_pitch_gain"}
 
@@ -91,6 +91,7 @@ class PersonStyle:
     # rest (rest.py)
     rest: str = "table"  # one of RESTS, P = rest_weights
     rest_height: float = 0.10  # U(0.05, 0.15) m: how far above the table a hovering hand is held
+    grid_inset: float = 0.08  # U(0.03, 0.15) m: how far inside the grid's near edge a palm laid on the grid rests
     drift: float = 0.01  # U(0.003, 0.02) m: slow drift of an unsupported resting hand (hover, hover_grid, holding)
     fidget_rate: float = 2.0  # U(0, 6) per minute: small adjustments of the resting hand
     fidget_amp: float = 0.06  # U(0.02, 0.10) m: the most a fidget moves the palm
@@ -150,6 +151,8 @@ class PersonStyle:
             if allowed["gaze"] is None or ("eyes" if gain < EYES_GAIN else "head") in allowed["gaze"]:
                 break
         u = r.uniform
+        # a later dimension draws from a stream of its own, so the earlier ones stay as they were
+        grid_inset = float(stream(7).uniform(0.03, 0.15))
         return cls(
             stature=stature, **body,
             hip_below_table=float(np.clip(r.normal(0.20, 0.025), 0.14, 0.26)),
@@ -157,7 +160,7 @@ class PersonStyle:
             seat_dx=float(np.clip(r.normal(0.0, 0.05), -0.06, 0.14)),
             seat_dy=float(np.clip(r.normal(0.0, 0.06), -0.12, 0.12)),
             side=side, rest=rest,
-            rest_height=float(u(0.05, 0.15)), drift=float(u(0.003, 0.02)),
+            rest_height=float(u(0.05, 0.15)), grid_inset=grid_inset, drift=float(u(0.003, 0.02)),
             fidget_rate=float(u(0.0, 6.0)), fidget_amp=float(u(0.02, 0.10)),
             profile=profile,
             reach_s=float(np.clip(r.normal(1.15, 0.25), 0.7, 1.8)), reach_sd=float(u(0.03, 0.12)),

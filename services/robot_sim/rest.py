@@ -5,6 +5,7 @@ Rest styles (``PersonStyle.rest``), all mirrored for a left-hander (``sign``):
 - "table": on the table close to the body, fingers well beyond the grid's far edge;
 - "hover": held ``rest_height`` (5-15 cm) above that spot, drifting slowly;
 - "hover_grid": hovering ``rest_height`` above the near rows of the grid itself, drifting slowly;
+- "grid": laid on the table over the grid's near rows, ``grid_inset`` inside its edge (still, but for fidgets);
 - "lap": on the thigh, below the table top, just in front of the table edge;
 - "holding": near the chest as if holding the next cube, drifting slowly.
 
@@ -35,6 +36,7 @@ FIDGET_GAP_S = 0.3  # no fidget this close to a placement's reach or its end
 REST_PALM_BEYOND_GRID = 0.19  # m: the resting palm's least distance beyond the grid's far edge
 HOVER_GRID_INSET = 0.13  # m: a hover_grid palm's distance inside the grid's far edge
 DRIFTING = ("hover", "hover_grid", "holding")  # the unsupported hands
+ON_GRID = ("hover_grid", "grid")  # the hands over the grid: their fidgets shift sideways only
 DRIFT_FADE_S = 1.0
 
 
@@ -80,6 +82,8 @@ def rest_palm(style, grid, layout, hip: np.ndarray, palm_z_place: float, sign: f
     if style.rest == "hover_grid":
         return np.array([far_edge - HOVER_GRID_INSET, hip[1] + sign * 0.5 * style.shoulder_half_width,
                          on_table + style.rest_height])
+    if style.rest == "grid":  # on the table top, over the cells nearest the person
+        return np.array([far_edge - style.grid_inset, hip[1] + sign * 0.5 * style.shoulder_half_width, on_table])
     if style.rest == "lap":  # on the thigh, in front of the table edge so the reach rises clear of it
         return np.array([max(hip[0] - 0.12, table_edge + 0.04), hip[1] + sign * 0.8 * style.shoulder_half_width,
                          hip[2] + 0.09])
@@ -132,7 +136,7 @@ class RestMotion:
                     vec = np.array([0.0, 0.0, min(size, self._lift_cap)])
             if kind == "shift":  # sideways or towards the body (+x), never out over the grid
                 a = float(rng.uniform(-0.5 * math.pi, 0.5 * math.pi))
-                vec = size * np.array([abs(math.sin(a)) if self.style.rest != "hover_grid" else 0.0, math.cos(a), 0.0])
+                vec = size * np.array([abs(math.sin(a)) if self.style.rest not in ON_GRID else 0.0, math.cos(a), 0.0])
                 vec[1] *= self.sign * (1 if rng.uniform() < 0.5 else -1)
                 vec = vec / max(float(np.linalg.norm(vec)), 1e-9) * size
             elif kind == "scratch":  # towards the other arm

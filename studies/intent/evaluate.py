@@ -3,6 +3,13 @@ time: runs the validation set, the core test set and its mirror image, every hel
 every 30 s rest style through `IntentPredictor` (studies/intent/scoring.py: what is measured per
 placement and the trigger rules), and writes docs/intent-evaluation.md from the scores.
 
+Two checkpoints, two questions. The held-out report is of ``checkpoints/core_5x10.pt``, trained on
+the core population only, so each held-out family is people of a kind it never saw: does the recipe
+generalise? The shipped ``checkpoints/default.pt`` is the same recipe trained on the whole
+population (every family; studies/intent/sessions.py ``train:all``): its figures on the same sets
+are reported beside, marked as not held out (the test for people it has never seen the like of is
+the independent generator, studies/intent/foreign.py).
+
     python -m studies.intent.evaluate --doc docs/intent-evaluation.md [--json FILE]
 """
 from __future__ import annotations
@@ -15,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from services.intent.checkpoint import DEFAULT_CHECKPOINT, Checkpoint
+from services.intent.checkpoint import CORE_CHECKPOINT, DEFAULT_CHECKPOINT, Checkpoint
 from shared.runtime.config import Settings
 from studies.intent.scoring import (POINT_NAMES, POSTERIOR_TARGET, RULES, TOL, LiveRun, curve, rest_triggers,
                                     run_live, score, settings_for, true_cells, within_tolerance)
@@ -150,7 +157,7 @@ def evaluate(ckpt: Checkpoint, settings: Settings, cache: Path, progress: bool =
 
 
 def write_doc(path: Path, ckpt: Checkpoint, ckpt_name: str, families: list[Family], rests: dict[str, list[LiveRun]],
-              gamma: float) -> bool:
+              gamma: float, shipped: tuple[Checkpoint, str, list[Family], dict[str, list[LiveRun]]] | None = None) -> bool:
     held_out = [f for f in families if f.name.startswith("held out")]
     validation = [f for f in families if f.name == VALIDATION]
     tested = [f for f in families if f.name != VALIDATION]
@@ -190,6 +197,21 @@ def write_doc(path: Path, ckpt: Checkpoint, ckpt_name: str, families: list[Famil
     for rule in RULES:
         lines += [f"## Every family ({rule} rule)", "", family_table(tested, gamma, rule)]
     lines += ["## 30 s rests of every rest style (no placement at all)", "", rest_table(rests, gamma)]
+    if shipped is not None:
+        s_ckpt, s_name, s_families, s_rests = shipped
+        s_info = s_ckpt.dataset
+        lines += ["## The shipped model, trained on every family (not a held-out test)", "",
+                  f"`{s_name}`: the same recipe trained on the set `{s_info.get('train')}` "
+                  f"({s_info.get('n_train_sessions')} sessions, {s_info.get('n_train_placements')} placements of the "
+                  f"whole population, each also mirrored; early stopping on `{s_info.get('val')}`; best epoch "
+                  f"{s_ckpt.metrics.get('best_epoch')} of {s_ckpt.metrics.get('epochs_run')}). Every family below is "
+                  "part of what it was trained on (other participants), so these rows say what the service "
+                  "does for such people, not how it generalises; docs/intent-foreign.md tries it on people of "
+                  "another generator.", "",
+                  "Issue 12's floors (paper rule):", "",
+                  targets_table([f for f in s_families if f.name.startswith("held out")], gamma, "paper")[0], "",
+                  family_table([f for f in s_families if f.name != VALIDATION], gamma, "paper"), "",
+                  rest_table(s_rests, gamma)]
     for rule in RULES:
         lines += [f"## Trade-off of the {rule} rule (all held-out families pooled)", "", curve_table(held_out, gammas, rule)]
         if validation:
@@ -255,9 +277,19 @@ NOTES = """## How to read it
 """
 
 
+def _repo_name(path: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(Path(__file__).resolve().parents[2]))
+    except ValueError:
+        return str(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="evaluate an intent checkpoint through the live predictor path")
-    ap.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
+    ap.add_argument("--checkpoint", type=Path, default=CORE_CHECKPOINT,
+                    help="the checkpoint of the held-out report (default: the core-trained one)")
+    ap.add_argument("--shipped", type=Path, default=DEFAULT_CHECKPOINT,
+                    help="the shipped checkpoint, reported beside it (trained on every family); 'none': skip")
     ap.add_argument("--cache", type=Path, default=Path("var/intent/sessions"))
     ap.add_argument("--gamma", type=float, default=None, help="default: planner.gamma")
     ap.add_argument("--doc", type=Path, default=None, help="write the markdown report here")
@@ -273,23 +305,30 @@ def main(argv: list[str] | None = None) -> int:
     settings = settings_for(ckpt)
     gamma = settings.planner.gamma if args.gamma is None else args.gamma
     families, rests = evaluate(ckpt, settings, args.cache, not args.no_progress)
+    shipped = None
+    if str(args.shipped) != "none" and args.shipped.resolve() != args.checkpoint.resolve():
+        s_ckpt = Checkpoint.load(args.shipped)
+        s_families, s_rests = evaluate(s_ckpt, settings_for(s_ckpt), args.cache, not args.no_progress)
+        shipped = (s_ckpt, _repo_name(args.shipped), s_families, s_rests)
     print(family_table(families, gamma, "paper"))
     print(rest_table(rests, gamma))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({
-            "families": {f.name: {rule: score(f.runs, f.ds, gamma, rule, f.mirrored) for rule in RULES} for f in families},
-            "rests": {s: {rule: rest_triggers(r, gamma, rule) for rule in RULES} for s, r in rests.items()}}, indent=1))
+        def scores(fams, rs):
+            return {"families": {f.name: {rule: score(f.runs, f.ds, gamma, rule, f.mirrored) for rule in RULES}
+                                 for f in fams},
+                    "rests": {s: {rule: rest_triggers(r, gamma, rule) for rule in RULES} for s, r in rs.items()}}
+
+        out = scores(families, rests)
+        if shipped is not None:
+            out["shipped"] = scores(shipped[2], shipped[3])
+        args.json.write_text(json.dumps(out, indent=1))
     if args.plot:
         from studies.intent.plots import evaluation
 
         print(f"wrote {evaluation(families, gamma, args.plot)}")
     if args.doc:
-        try:
-            name = str(args.checkpoint.resolve().relative_to(Path(__file__).resolve().parents[2]))
-        except ValueError:
-            name = str(args.checkpoint)
-        met = write_doc(args.doc, ckpt, name, families, rests, gamma)
+        met = write_doc(args.doc, ckpt, _repo_name(args.checkpoint), families, rests, gamma, shipped)
         print(f"wrote {args.doc}; issue 12's floors {'met' if met else 'NOT met'}")
     return 0
 

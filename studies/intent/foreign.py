@@ -38,6 +38,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.special import betainc
 
+from services.intent.checkpoint import CORE_CHECKPOINT
 from shared.contract.messages import HumanSkeleton
 from shared.runtime.config import Settings, add_config_arguments, settings_from_args
 
@@ -281,26 +282,32 @@ def summary(sessions: list[dict[str, Any]]) -> dict[str, Any]:
                 "triggers_within": float(np.mean(right)) if right else None,
                 "never": sum(r["first_trigger"] is None for r in rows)}
 
-    by_gaze = defaultdict(list)
+    by_gaze, by_rest_style = defaultdict(list), defaultdict(list)
     for s in sessions:
         by_gaze[s["gaze_mode"]] += s["reaches"]
+        by_rest_style[s["rest_style"]] += s["reaches"]
     return {"rest": dict(by_rest), "reach": {g: reach_figures(rows) for g, rows in sorted(by_gaze.items())},
+            "reach_by_rest": {g: reach_figures(rows) for g, rows in sorted(by_rest_style.items())},
             "all": reach_figures([r for s in sessions for r in s["reaches"]])}
 
 
-def _table_lines(summ: dict[str, Any]) -> tuple[list[str], list[str]]:
+def _table_lines(summ: dict[str, Any]) -> tuple[list[str], list[str], list[str]]:
     rest = ["| rest style | sessions | rest frames | above gamma | sessions with one |", "|---|---:|---:|---:|---:|"]
     for style, b in sorted(summ["rest"].items()):
         rest.append(f"| {style} | {b['sessions']} | {b['frames']} | {b['fired']} ({100 * b['fired'] / max(b['frames'], 1):.1f} %)"
                     f" | {b['with_trigger']} |")
-    reach = ["| gaze | reaches | error at release (cells) | within tol. at 75 % | first trigger (median fraction of the reach) "
-             "| triggers within tol. | never triggered |", "|---|---:|---:|---:|---:|---:|---:|"]
-    for name, r in [*summ["reach"].items(), ("all", summ["all"])]:
-        first = "-" if r["first_trigger_median"] is None else f"{r['first_trigger_median']:.2f}"
-        right = "-" if r["triggers_within"] is None else f"{100 * r['triggers_within']:.0f} %"
-        reach.append(f"| {name} | {r['reaches']} | {r['error_at_release']:.2f} | {100 * r['within_at_75']:.0f} % | {first} "
-                     f"| {right} | {r['never']} |")
-    return rest, reach
+
+    def reach_table(by: str, rows: dict[str, dict[str, Any]]) -> list[str]:
+        lines = [f"| {by} | reaches | error at release (cells) | within tol. at 75 % | first trigger (median fraction "
+                 "of the reach) | triggers within tol. | never triggered |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for name, r in [*rows.items(), ("all", summ["all"])]:
+            first = "-" if r["first_trigger_median"] is None else f"{r['first_trigger_median']:.2f}"
+            right = "-" if r["triggers_within"] is None else f"{100 * r['triggers_within']:.0f} %"
+            lines.append(f"| {name} | {r['reaches']} | {r['error_at_release']:.2f} | {100 * r['within_at_75']:.0f} % "
+                         f"| {first} | {right} | {r['never']} |")
+        return lines
+
+    return rest, reach_table("gaze", summ["reach"]), reach_table("rest style", summ.get("reach_by_rest", {}))
 
 
 def write_doc(path: Path, runs: dict[str, dict[str, Any]], sessions: int, seed: int, gamma: float) -> None:
@@ -308,13 +315,13 @@ def write_doc(path: Path, runs: dict[str, dict[str, Any]], sessions: int, seed: 
     head = __doc__.split("\n\n")[1:3]
     lines = ["# Intent on people of an independently written generator", "",
              f"Written by `python -m studies.intent.foreign --doc {path}` ({sessions} sessions from seed {seed}, "
-             f"gamma {gamma}, the shipped checkpoint); do not edit by hand.", "", *head, "",
+             f"gamma {gamma}); do not edit by hand.", "", *head, "",
              "A rest frame is one outside every placement (from 1 s before the hand sets off until 0.5 s after it is "
              "back); the first trigger is the first frame from 1 s before the hand sets off to the release with "
              "p_hat > gamma, as a fraction of the reach (negative: before the hand moved).", ""]
     for label, summ in runs.items():
-        rest, reach = _table_lines(summ)
-        lines += [f"## {label}", "", *rest, "", *reach, ""]
+        rest, reach, reach_by_rest = _table_lines(summ)
+        lines += [f"## {label}", "", *rest, "", *reach, "", *reach_by_rest, ""]
     path.write_text("\n".join(lines))
 
 
@@ -331,18 +338,21 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     settings = settings_from_args(args)
-    variants = {"with the rest gate (intent.rest_gate, the default)": True, "without it": False} if args.doc else {"": None}
+    # the shipped model with and without the rest gate, and the core-trained one of the held-out report
+    variants = {"the shipped model, with the rest gate (intent.rest_gate, the default)": {"rest_gate": True},
+                "the shipped model, without the rest gate": {"rest_gate": False},
+                "the core-trained model of the held-out report (checkpoints/core_5x10.pt), with the rest gate":
+                    {"rest_gate": True, "checkpoint": CORE_CHECKPOINT}} if args.doc else {"": {}}
     runs, everything = {}, {}
-    for label, gate in variants.items():
-        s = settings if gate is None else settings.model_copy(
-            update={"intent": settings.intent.model_copy(update={"rest_gate": gate})})
+    for label, update in variants.items():
+        s = settings.model_copy(update={"intent": settings.intent.model_copy(update=update)})
         sessions = []
         for seed in range(args.seed, args.seed + args.sessions):
             sessions.append(run_session(seed, s))
             print(f"session {seed}: {sessions[-1]['rest_style']}, {sessions[-1]['gaze_mode']}", file=sys.stderr, flush=True)
         runs[label], everything[label] = summary(sessions), sessions
-        rest, reach = _table_lines(runs[label])
-        print("\n".join([f"\n{label}" if label else "", *rest, "", *reach]))
+        rest, reach, reach_by_rest = _table_lines(runs[label])
+        print("\n".join([f"\n{label}" if label else "", *rest, "", *reach, "", *reach_by_rest]))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({label: {"sessions": everything[label], "summary": runs[label]}

@@ -50,6 +50,7 @@ HELD_OUT: dict[str, dict[str, tuple[str, ...]]] = {
     "rests in the lap": {"rest": ("lap",)},
     "skewed reaches": {"reach": ("skewed",)},
     "eyes-only gaze": {"gaze": ("eyes",)},
+    "rests laid on the grid": {"rest": ("grid",)},
 }
 #: every rest style of the population, each as likely as another when a set asks for several
 REST_STYLES = RESTS
@@ -92,6 +93,10 @@ SETS: dict[str, SetSpec] = {
     "train": SetSpec(participants=200, placements=8, seed=31),
     "val": SetSpec(participants=16, placements=8, seed=32),
     "test": SetSpec(participants=16, placements=8, seed=33),
+    # the whole population, held-out families included: what the shipped model is trained on (the
+    # held-out report evaluates the core-trained one; docs/intent-evaluation.md)
+    "train:all": SetSpec(participants=200, placements=8, seed=51, families={}),
+    "val:all": SetSpec(participants=16, placements=8, seed=52, families={}),
     **{f"test:{name}": SetSpec(participants=16, placements=8, seed=34 + k, families=family_spec(name))
        for k, name in enumerate(HELD_OUT)},
     **{f"rest:{style}": SetSpec(participants=6, placements=0, seed=40 + k, families={"rest": (style,)},

@@ -10,7 +10,7 @@ ablation (no SSM; SSM with the person's monitored speed at two floors; SSM at th
 minimum separation, the motion time lost to SSM, contacts and the share of the no-SSM start-to-grab
 gain each variant keeps, and ``OUT/tradeoff.png`` plots the gains against them. The features
 ablation swaps the intent model for the shipped ones trained on one cue only (gesture or gaze),
-with the same recipe as the default model.
+with the same recipe and core population as its "both cues" row (checkpoints/core_5x10.pt).
 """
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ ABLATIONS: dict[str, dict[str, dict[str, Any]]] = {
                **{f"ssm,monitored,floor={f}": {"safety": "ssm", "v_h_mode": "monitored", "v_h_floor": f}
                   for f in (0.3, 0.6)},
                "ssm,v_h=1.6": {"safety": "ssm", "v_h_mode": "constant", "v_h": 1.6}},
-    "features": {"both cues": {"features": "all"}, "gesture-only": {"features": "gesture"},
+    "features": {"both cues": {"features": "core"}, "gesture-only": {"features": "gesture"},
                  "gaze-only": {"features": "gaze"}},
     "stages": {st: {"stages": st} for st in STAGES},
 }

@@ -4,7 +4,7 @@ The defaults follow the paper's case study: 15 participants, 6 trials each alter
 modes (participant 0 starts preemptive, participant 1 reactive, and so on: counterbalanced), the
 same 11 random slots, in the same order, for everyone. Participants are held out from the intent
 model's training: participant k has seed ``participant_seed_base + k`` (default 9_000_000), and the
-intent training sets draw their people from seeds 3_100_000 to 4_500_000, a range a study refuses.
+intent training sets draw their people from seeds 3_100_000 to 5_299_999, a range a study refuses.
 
 `plan(config)` lists one `TrialJob` per trial; a trial's seed (its reset, placements and sensing
 noise) is drawn from ``(seed, participant, trial)`` alone, so no job depends on another's outcome
@@ -26,7 +26,7 @@ from studies.study.trial import PLANNERS, TrialJob
 
 MAX_SEED = 2**32 - 1
 #: participant seeds the intent training sets use (studies/intent/sessions.py); a study stays out of them
-TRAINING_SEEDS = (3_100_000, 4_500_000)
+TRAINING_SEEDS = (3_100_000, 5_299_999)
 MAX_PARTICIPANTS = 200
 #: participant seed bases a study refuses: with up to MAX_PARTICIPANTS people from the base, one of
 #: them could be a training person (a fixed range, so that the OpenAPI schema can say it exactly)
@@ -53,9 +53,10 @@ class StudyConfig(BaseModel):
     gamma: float | None = Field(None, ge=0, le=1, allow_inf_nan=False, description="planner.gamma (p_hat limit)")
     h: int | None = Field(None, ge=1, le=100, description="intent.history: maps in the weighted prediction")
     eps: float | None = Field(None, ge=0, lt=1, allow_inf_nan=False, description="intent.decay per older map")
-    features: Literal["all", "gesture", "gaze"] = Field(
-        "all", description="the cues intent sees: all (the settings' checkpoint), or the shipped gesture-only "
-                           "or gaze-only model")
+    features: Literal["all", "core", "gesture", "gaze"] = Field(
+        "all", description="the cues intent sees: all (the settings' checkpoint); core (both cues, the shipped "
+                           "model trained on the core population, as the single-cue ones are); or the shipped "
+                           "gesture-only or gaze-only model")
     planner: Literal[PLANNERS] = Field("stomp", description="stomp (OMPL fallback), stomp-only, ompl-only")
     stages: Literal[STAGES] | None = Field(
         None, description="the definitive action's motions: sequential (the paper's, each to rest) or blended "
@@ -123,7 +124,11 @@ def settings_overrides(config: StudyConfig, base: dict[str, Any] | None = None) 
         safety["v_h_mode"] = config.v_h_mode
     if config.v_h_floor is not None:
         safety["v_h_floor"] = config.v_h_floor
-    if config.features != "all":
+    if config.features == "core":
+        from services.intent.checkpoint import CORE_CHECKPOINT
+
+        section("intent")["checkpoint"] = str(CORE_CHECKPOINT)
+    elif config.features != "all":
         from services.intent.checkpoint import cue_checkpoint
 
         grid = Settings(**out).grid

@@ -31,8 +31,10 @@ def test_the_report_has_every_family_every_rest_style_and_each_rules_trade_off(s
     families, rests = evaluate.evaluate(ckpt, Settings(),
                                         tmp_path, progress=False)
     doc = tmp_path / "eval.md"
-    evaluate.write_doc(doc, ckpt, "small.pt", families, rests, gamma=0.3)
+    evaluate.write_doc(doc, ckpt, "small.pt", families, rests, gamma=0.3,
+                       shipped=(ckpt, "shipped.pt", families, rests))
     text = doc.read_text()
+    assert "`shipped.pt`" in text and "not a held-out test" in text
     for name in list(evaluate.HELD_OUT) + ["core (unseen participants)", "mirrored"] + list(sessions.REST_STYLES):
         assert name in text, name
     for rule in evaluate.RULES:

@@ -28,10 +28,16 @@ def test_a_session_rests_reaches_each_target_and_never_names_a_placement():
 
 
 def test_a_palm_laid_on_the_grid_at_rest_is_not_read_as_a_placement():
-    runs = {gate: run_session(1, Settings(intent={"rest_gate": gate}), placements=2, first_rest_s=12.0,
-                              rest_style="on_grid")
-            for gate in (False, True)}
-    share = {gate: r["rest_fired"] / r["rest_frames"] for gate, r in runs.items()}
-    assert share[False] > 0.3, share  # the model alone takes the resting hand for a cube put down
-    assert share[True] < 0.1, share
-    assert all(row["error_at_release"] <= 1.0 for row in runs[True]["reaches"])  # the reaches are still read
+    from services.intent.checkpoint import CORE_CHECKPOINT
+
+    core = {"checkpoint": CORE_CHECKPOINT}
+    variants = {"core model alone": {**core, "rest_gate": False}, "core model, gated": {**core, "rest_gate": True},
+                "shipped model, gated": {"rest_gate": True}}
+    runs = {name: run_session(1, Settings(intent=intent), placements=2, first_rest_s=12.0, rest_style="on_grid")
+            for name, intent in variants.items()}
+    share = {name: r["rest_fired"] / r["rest_frames"] for name, r in runs.items()}
+    # a model that never saw a hand rest on the grid takes it for a cube put down; the rest gate does not
+    assert share["core model alone"] > 0.3, share
+    assert share["core model, gated"] < 0.1 and share["shipped model, gated"] < 0.1, share
+    for name in ("core model, gated", "shipped model, gated"):  # the reaches are still read
+        assert all(row["error_at_release"] <= 1.0 for row in runs[name]["reaches"]), (name, runs[name]["reaches"])

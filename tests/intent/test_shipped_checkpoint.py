@@ -37,6 +37,21 @@ def test_the_shipped_checkpoint_is_small_and_fits_the_default_grid_and_feature_l
     assert {"best_epoch", "val_loss"} <= set(shipped.metrics)
 
 
+def test_the_shipped_model_is_trained_on_the_whole_population_and_the_held_out_report_on_its_core():
+    from services.intent.checkpoint import CORE_CHECKPOINT
+    from studies.intent.sessions import CORE, HELD_OUT, SETS
+
+    shipped, core = Checkpoint.load(DEFAULT_CHECKPOINT), Checkpoint.load(CORE_CHECKPOINT)
+    assert SETS[shipped.dataset["train"]].families == {}, "every family: no restriction"
+    assert SETS[core.dataset["train"]].families == CORE and SETS[core.dataset["val"]].families == CORE
+    for name, family in HELD_OUT.items():  # a held-out family is people the core model never saw
+        assert all(not set(labels) & set(CORE[dim]) for dim, labels in family.items()), name
+    # the same recipe, so the held-out report says how the shipped model's recipe generalises
+    same = ("arch", "hidden", "epochs", "patience", "rest_weight", "mirror", "noise")
+    assert {k: shipped.train[k] for k in same} == {k: core.train[k] for k in same}
+    assert shipped.shape == core.shape
+
+
 @pytest.mark.parametrize("rest", RESTS)
 def test_a_30_s_rest_of_every_rest_style_never_passes_gamma_so_no_predictive_action_starts(rest):
     settings = Settings()

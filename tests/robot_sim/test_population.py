@@ -106,7 +106,9 @@ def test_a_30_s_rest_stays_in_its_region_and_fidgets_within_their_amplitude(rest
             assert palms[:, 2].max() < table_z
         elif rest in ("hover", "hover_grid"):
             assert palms[:, 2].min() > p.palm_z_place + 0.03
-        if rest == "hover_grid":
+        elif rest in ("table", "grid"):
+            assert abs(p.rest_palm[2] - p.palm_z_place) < 0.02, "laid on the table"
+        if rest in ("hover_grid", "grid"):
             assert all(S.grid.cell_of(x, y) is not None for x, y in palms[:, :2])
         else:
             assert palms[:, 0].min() > far_edge, "off the grid, the robot's grasps stay free"
@@ -137,6 +139,7 @@ def test_a_draw_can_keep_to_or_avoid_a_family_and_leaves_the_rest_alone():
         assert PersonStyle.draw(k, within={"stature": "short"}).families()["stature"] == "short"
         assert PersonStyle.draw(k, outside={"rest": ["table", "hover"]}).rest in ("lap", "holding")
         assert PersonStyle.draw(k, within={"rest": "hover_grid"}).rest == "hover_grid"
+        assert PersonStyle.draw(k, within={"rest": "grid"}).rest == "grid"
         assert PersonStyle.draw(k, within={"gaze": "eyes"}).head_yaw_gain < 0.5
         a, b = PersonStyle.draw(k), PersonStyle.draw(k, p_left=0.5)
         assert (a.stature, a.rest, a.reach_s) == (b.stature, b.rest, b.reach_s)

@@ -60,6 +60,16 @@ def test_bad_study_options_are_refused_with_a_reason(options, message):
         StudyConfig(**options)
 
 
+def test_every_intent_session_set_draws_its_people_from_the_seeds_a_study_refuses():
+    from studies.intent.sessions import SETS
+
+    for name, spec in SETS.items():
+        if name == "tiny":  # the commands' smoke-test set: no shipped model is trained on it
+            continue
+        first, last = spec.seed * 100_000, spec.seed * 100_000 + spec.participants - 1
+        assert TRAINING_SEEDS[0] <= first and last <= TRAINING_SEEDS[1], name
+
+
 def test_the_schema_refuses_exactly_the_participant_seed_bases_the_validator_refuses():
     """The HTTP API's schema (POST /studies) says which bases are refused, so a schema-valid study is accepted."""
     refused = StudyConfig.model_json_schema()["properties"]["participant_seed_base"]["not"]
@@ -200,6 +210,9 @@ def test_a_single_cue_study_runs_the_shipped_model_trained_on_that_cue_alone():
         assert ckpt.train["features"] == cue and ckpt.shape == (5, 10)
         assert list(ckpt.normalizer.columns) == list(feature_columns(cue))
     assert "checkpoint" not in settings_overrides(StudyConfig()).get("intent", {})
+    # the ablation's both-cue row is the same recipe on the same core sessions as the single-cue models
+    core = Checkpoint.load(settings_overrides(StudyConfig(features="core"))["intent"]["checkpoint"])
+    assert core.train["features"] == "all" and core.dataset["train"] == ckpt.dataset["train"] == "train"
 
 
 def test_a_single_cue_study_runs_every_trial_on_that_model(tmp_path):
