@@ -30,7 +30,7 @@ import numpy as np
 from services.planner.actions import Decision, Stage
 from services.planner.commit import Committer
 from services.planner.grasp import grasp_gripper
-from services.planner.kinematics import GoalCache, solve_ik
+from services.planner.kinematics import GoalCache, solve_ik, tcp_pose
 from shared.workcell.geometry import top_down_rotation
 from services.planner.state import PolicyState
 from shared.contract.messages import Heatmap, ObjectDetection
@@ -40,8 +40,14 @@ from services.planner.config import PlannerConfig
 
 #: the definitive action's waiting pose above the cube while the hand still covers it
 HOVER = "hover"
-#: lower hovers tried between the pre-grasp and the traversal height (the lowest free one is taken)
+#: lower hovers tried between the pre-grasp and the traversal height
 HOVER_LEVELS = 3
+#: waiting poses on the straight TCP line from where the arm is to the pre-grasp, as shares of the
+#: way: the person's hand withdraws away from the robot, so these are often free while the hand
+#: still covers the cube and the hovers above it are not
+APPROACH_SHARES = (0.25, 0.5, 0.75)
+#: ranking the waiting poses: the time left from one to the pre-grasp counts this much beside the detour
+WAIT_REST_WEIGHT = 0.25
 
 
 def within_tolerance(cfg: PlannerConfig, a, b) -> bool:
@@ -152,11 +158,11 @@ class Definitive:
         """The definitive action for the object being handled, decided at sim time t."""
         pos, cell = self.s.object_pos, self.s.object_cell
         qh, qp, qg, lower = self._goals_at(cell, pos)
-        # hover: right above the cube at traversal height (the traversal's offset kept the cell in
-        # the overhead camera's view until the detection; now it only lengthens the way): reachable
-        # while the hand still covers the cube, so the arm approaches as the hand withdraws. Once the
-        # pre-grasp pose is free the hover is only a detour: then (now, or when sequencing finds it
-        # free) the pre-grasp motion starts from where the arm is
+        # hover: a waiting pose while the hand still covers the cube (above it, or on the way to the
+        # pre-grasp: the traversal's offset kept the cell in the overhead camera's view until the
+        # detection; now it only lengthens the way), so the arm approaches as the hand withdraws.
+        # Once the pre-grasp pose is free the hover is only a detour: then (now, or when sequencing
+        # finds it free) the pre-grasp motion starts from where the arm is
         # pre-shaped as it reaches the pre-grasp pose (grasp.py); the final approach keeps clear: it
         # starts only once the safety layer (if one acts) would let the arm move at its goals (ssm.py)
         g = self.gripper
@@ -165,19 +171,23 @@ class Definitive:
         pick = [pregrasp, grasp,
                 Stage("close", qg, g.closed, dwell_s=g.close_s, lead_s=g.lead_s, ignore_target=True),
                 Stage("lift", qh, 0.0, ignore_target=True, line="preferred")]
+        act = self.s.active
+        # finish a running predictive motion that goes there, and continue from its end
+        continuing = act is not None and act.kind == "predictive" and act.goal_cell is not None \
+            and within_tolerance(self.cfg, act.goal_cell, cell) \
+            and not act.remaining and act.trajectory.kind != "stop"  # it really goes there
         if not self.commit.goal_free(pregrasp, t) or not self.commit.guard.clear(qg, t, resume=False):
-            # the hover as low as the hand allows now: what is left of the descent once it is gone is shorter
-            free = [q for q in lower if self.commit.goal_free(Stage(HOVER, q, 1.0), t)]
+            # the best waiting pose the hand leaves free now: on the way to the pre-grasp, as near it as
+            # the hand allows (`_by_way`), so the arm approaches as the hand withdraws
+            q_from = act.trajectory.q[-1] if continuing else self.commit.state_at(t + self.cfg.start_latency_s)[0]
+            waits = [qh, *lower, *self._approach(q_from, qp)]
+            free = [q for q in self._by_way(waits, q_from, qp) if self.commit.goal_free(Stage(HOVER, q, 1.0), t)]
             q_hover = free[0] if free else qh
             # while a safety layer acts: where it lets the arm move at full rate once the hand withdraws
             guard = self.commit.guard
             safe = guard.hover(q_hover, t, guard.hand_point(float(pos[0]), float(pos[1])), self.commit.world(t))
             pick.insert(0, Stage(HOVER, q_hover if safe is None else safe, 1.0))
-        act = self.s.active
-        if act is not None and act.kind == "predictive" and act.goal_cell is not None \
-                and within_tolerance(self.cfg, act.goal_cell, cell) \
-                and not act.remaining and act.trajectory.kind != "stop":  # it really goes there
-            # finish the running predictive motion and continue from its end
+        if continuing:
             prefix = self.commit.prefix(t + self.cfg.start_latency_s)
             return self.commit.decide("definitive", cell, pick, t, None, "continue from predictive", prefix)
         note = "preempt predictive" if act is not None and act.kind == "predictive" else "definitive"
@@ -196,3 +206,27 @@ class Definitive:
         q, e = solve_ik(targets, top_down_rotation(self.goals.yaw), seeds, nominal=seeds, iters=20)
         q = np.where((e < 1e-3)[:, None], q, seeds)
         return q[0], q[1], q[2], q[3:][e[3:] < 1e-3]
+
+    def _approach(self, q_from: np.ndarray, qp: np.ndarray) -> list[np.ndarray]:
+        """Top-down poses on the straight TCP line from ``q_from``'s position to the pre-grasp's
+        (`APPROACH_SHARES` of the way), IK seeded along the joint-space line between them."""
+        if not APPROACH_SHARES:
+            return []
+        p0, pg = tcp_pose(q_from)[1], tcp_pose(qp)[1]
+        share = np.asarray(APPROACH_SHARES, float)[:, None]
+        seeds = q_from + share * (qp - q_from)
+        q, e = solve_ik(p0 + share * (pg - p0), top_down_rotation(self.goals.yaw), seeds, nominal=seeds, iters=20)
+        return list(q[e < 1e-3])
+
+    def _by_way(self, waits: list[np.ndarray], q_from: np.ndarray, qp: np.ndarray) -> list[np.ndarray]:
+        """The waiting poses best first: the least detour from ``q_from`` to the pre-grasp ``qp``
+        through them, then the nearest the pre-grasp (each in time at the preset's speed, of the
+        joint that takes longest: the arm keeps moving towards the pre-grasp until the hand clears
+        it, and what is left then is the shortest)."""
+        vel = self.commit.limits.velocity
+
+        def time(a, b) -> float:
+            return float(np.max(np.abs(b - a) / vel))
+
+        key = [time(q_from, w) + time(w, qp) + WAIT_REST_WEIGHT * time(w, qp) for w in waits]
+        return [waits[k] for k in np.argsort(key, kind="stable")]

@@ -4,7 +4,11 @@ trajectory along it within the speed preset's velocity and acceleration limits, 
 (`shared.workcell.trajectory.JointCurve`).
 
 - The path is toppra's cubic spline through the waypoints over s in [0, D] (D: the path's nominal
-  uniform duration). A motion that starts moving (it takes over a running one) clamps the spline's
+  uniform duration); from rest, through the path resampled evenly along its length, with s its
+  length (`_length_param`): STOMP's waypoints are uniform in its seed's time, so they bunch where
+  the seed starts and stops, and over the uniform s toppra's gridpoints then timed the same path
+  8 % slower (tests/planner/test_timing.py; a start from a velocity keeps the uniform s: there the
+  resampled path found no parameterisation from the arm's velocity more often). A motion that starts moving (it takes over a running one) clamps the spline's
   start derivative to the arm's velocity and asks toppra for path speed 1 there, so the trajectory
   starts at exactly the arm's velocity: continuous velocity, and the acceleration at the switch is
   within the limits like everywhere else. Every motion ends at rest.
@@ -116,7 +120,12 @@ class Timing:
             # (almost) nowhere to go: a minimum-jerk step to the goal from rest (toppra's solver is
             # ill-conditioned on a path of no length); from a velocity there is no such motion
             return self._step(path[0], path[-1], moving)
-        if ss is None:
+        if ss is None and not moving:
+            # from rest: the path resampled evenly along its length (module docstring; a STOMP path
+            # over its uniform times bunches its waypoints at both ends, where it starts and stops)
+            path = self._even(path)
+            ss = self._length_param(path)
+        elif ss is None:
             ss = np.linspace(0.0, nominal if nominal else self._nominal(path), len(path))
         if moving:
             timed = self._solve(ss, path, np.asarray(v0, float), self._accs)

@@ -123,6 +123,41 @@ def test_once_the_hand_is_gone_the_pregrasp_starts_from_the_arm_on_its_way_to_th
     executor.validate(defi, t0, q_then)  # and within the preset's speed and acceleration throughout
 
 
+def test_while_the_hand_covers_the_cube_the_arm_waits_on_its_way_to_the_pregrasp_and_gets_there_sooner(monkeypatch):
+    """Right after the release the hand lies on the cube and the forearm rises over it, so every
+    hover above the cube is blocked: the arm approaches on the straight line from its traversal pose
+    (short of the cell, for the overhead camera) to the pre-grasp instead, to a pose clear of the
+    hand, and once the hand is gone it reaches the pre-grasp sooner than from where it waited before."""
+    from services.planner import algorithms
+    from services.planner.kinematics import build_goal_cache
+    from shared.runtime.config import GridConfig
+
+    goals = build_goal_cache(GridConfig(), 0.20, 0.05, traverse_offset=(-0.10, -0.20))
+    cell = (2, 4)
+
+    def run(shares):
+        monkeypatch.setattr(algorithms, "APPROACH_SHARES", shares)
+        m, s = make_manager(goals)
+        x, y = s.grid.cell_center(*cell)
+        (pred,) = trajectories(m.on_heatmap(heatmap(0.5, cell, 0.6)))
+        m.on_keypoints(reaching_person(palm=(x, y, 0.05), elbow=(x + 0.2, y, 0.3), t=1.5))
+        hover = trajectories(m.on_detection(detection(s, 1.5, cell)))
+        t = 1.65
+        m.on_keypoints(reaching_person(palm=(x + 0.35, y, 0.25), elbow=(x + 0.5, y - 0.05, 0.2), t=t))  # withdrawn
+        (defi,) = trajectories(m.tick(t))
+        assert defi.stage == "pregrasp+grasp+close+lift"
+        return s, pred, hover, float(defi.stage_times[1])
+
+    s, pred, (on_the_way,), sooner = run(algorithms.APPROACH_SHARES)
+    assert on_the_way.stage == "hover"
+    _, _, none, later = run(())
+    assert none == []  # the hovers above the cube alone: every one under the forearm, the arm stays put
+    start, wait, pregrasp = (tcp_pose(q)[1] for q in (pred.q[-1], on_the_way.q[-1], goals.goal("pregrasp", cell)))
+    assert start[0] + 0.02 < wait[0] < pregrasp[0] - 0.02  # between the traversal pose and the cube
+    assert pregrasp[2] < wait[2] < s.grid.table_z + s.planner.traverse_height - 0.01
+    assert sooner < later - 0.03
+
+
 def test_preempting_keeps_position_and_velocity_continuous(goals):
     m, s = make_manager(goals, dwell_s=0.2, persist=2)
     (first,) = trajectories(m.on_heatmap(heatmap(1.0, (0, 0), 0.6)))

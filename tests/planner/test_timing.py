@@ -56,6 +56,21 @@ def test_a_path_whose_waypoints_pause_and_bunch_is_still_timed_from_rest_within_
         assert limit_violation(curve, EXPRESS.velocity, EXPRESS.acceleration, LIMIT_TOLERANCE) is None
 
 
+def test_from_rest_the_timing_depends_on_the_path_not_on_how_its_waypoints_are_spread():
+    """STOMP's paths are its uniformly timed waypoints, bunched where a quintic starts and stops: from
+    rest they are timed as the same path with its waypoints evenly spread (before, 8 % slower)."""
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q0 = np.clip(arm.READY_Q + rng.uniform(-0.4, 0.4, 7), arm.LOWER, arm.UPPER)
+        qg = np.clip(q0 + rng.uniform(-0.7, 0.7, 7), arm.LOWER, arm.UPPER)
+        nominal = seed_duration(q0, qg, None, StompConfig(), 32)
+        bunched = TIMING.parameterise(quintic_seed(q0, qg, 32, nominal), None, nominal)
+        even = TIMING.parameterise(np.linspace(q0, qg, 32))
+        assert bunched.duration == pytest.approx(even.duration, rel=0.01)
+        curve = JointCurve(bunched.times, bunched.q, bunched.dq)
+        assert limit_violation(curve, EXPRESS.velocity, EXPRESS.acceleration) is None
+
+
 def test_slower_presets_give_slower_motions():
     path = quintic_seed(arm.READY_Q, arm.READY_Q + 0.5, 32, 1.0)
     durations = [Timing(arm.preset(name)).parameterise(path, None, 1.0).duration
