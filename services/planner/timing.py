@@ -67,8 +67,9 @@ ACCEL_SHARE = 0.90
 #: a start from a velocity whose Hermite overshoots (a sharp change of path speed in the first
 #: gridpoints) is solved again within this share before it falls back to a start from rest
 ACCEL_SHARE_RETRY = 0.70
-#: how far the curve between gridpoints may exceed the preset before the planner slows it (the
-#: executor accepts LIMIT_TOLERANCE = 2 %)
+#: how far the curve between gridpoints of a motion from a velocity may exceed the preset (it cannot
+#: be slowed: its start velocity would change; from rest an overshoot is slowed away; the executor
+#: accepts LIMIT_TOLERANCE = 2 %)
 CHECK_TOLERANCE = 0.01
 MOVING = 1e-6  # rad/s: a start velocity below this is rest
 TINY = 1e-4  # rad: a path moving no joint farther than this is a step, not a path for toppra
@@ -293,7 +294,10 @@ class Timing:
         q[0], dq[-1] = path[0], 0.0
         q[-1] = path[-1]
         timed = Timed(times, q, dq)
-        return timed if self.violation(timed, CHECK_TOLERANCE) is None else self._slowed(timed, v0)
+        # from rest the curve keeps the preset itself (an overshoot is slowed away); from a velocity,
+        # which cannot be slowed, it may exceed it by CHECK_TOLERANCE
+        return timed if self.violation(timed, CHECK_TOLERANCE if v0 is not None else 0.0) is None \
+            else self._slowed(timed, v0)
 
     def violation(self, timed: Timed, tolerance: float = 0.0) -> str | None:
         """Why the curve of ``timed`` breaks the preset, or None."""
