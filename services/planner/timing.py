@@ -8,10 +8,11 @@ trajectory along it within the speed preset's velocity and acceleration limits, 
   length (`_length_param`): STOMP's waypoints are uniform in its seed's time, so they bunch where
   the seed starts and stops, and over the uniform s toppra's gridpoints then timed the same path
   8 % slower (tests/planner/test_timing.py; a start from a velocity keeps the uniform s: there the
-  resampled path found no parameterisation from the arm's velocity more often). A motion that starts moving (it takes over a running one) clamps the spline's
-  start derivative to the arm's velocity and asks toppra for path speed 1 there, so the trajectory
-  starts at exactly the arm's velocity: continuous velocity, and the acceleration at the switch is
-  within the limits like everywhere else. Every motion ends at rest.
+  resampled path found no parameterisation from the arm's velocity more often). A motion that
+  starts moving (it takes over a running one) clamps the spline's start derivative to the arm's
+  velocity and asks toppra for path speed 1 there, so the trajectory starts at exactly the arm's
+  velocity: continuous velocity, and the acceleration at the switch is within the limits like
+  everywhere else. Every motion ends at rest.
 - The waypoints sent are toppra's gridpoints: time, position and velocity q'(s) s' of each. The
   cubic Hermite between two of them is what runs; `JointCurve.peaks` gives its exact largest
   speed and acceleration, so the result is checked against the preset before it is returned. The
