@@ -4,10 +4,15 @@ trajectory along it within the speed preset's velocity and acceleration limits, 
 (`shared.workcell.trajectory.JointCurve`).
 
 - The path is toppra's cubic spline through the waypoints over s in [0, D] (D: the path's nominal
-  uniform duration). A motion that starts moving (it takes over a running one) clamps the spline's
-  start derivative to the arm's velocity and asks toppra for path speed 1 there, so the trajectory
-  starts at exactly the arm's velocity: continuous velocity, and the acceleration at the switch is
-  within the limits like everywhere else. Every motion ends at rest.
+  uniform duration); from rest, through the path resampled evenly along its length, with s its
+  length (`_length_param`): STOMP's waypoints are uniform in its seed's time, so they bunch where
+  the seed starts and stops, and over the uniform s toppra's gridpoints then timed the same path
+  8 % slower (tests/planner/test_timing.py; a start from a velocity keeps the uniform s: there the
+  resampled path found no parameterisation from the arm's velocity more often). A motion that
+  starts moving (it takes over a running one) clamps the spline's start derivative to the arm's
+  velocity and asks toppra for path speed 1 there, so the trajectory starts at exactly the arm's
+  velocity: continuous velocity, and the acceleration at the switch is within the limits like
+  everywhere else. Every motion ends at rest.
 - The waypoints sent are toppra's gridpoints: time, position and velocity q'(s) s' of each. The
   cubic Hermite between two of them is what runs; `JointCurve.peaks` gives its exact largest
   speed and acceleration, so the result is checked against the preset before it is returned. The
@@ -63,8 +68,9 @@ ACCEL_SHARE = 0.90
 #: a start from a velocity whose Hermite overshoots (a sharp change of path speed in the first
 #: gridpoints) is solved again within this share before it falls back to a start from rest
 ACCEL_SHARE_RETRY = 0.70
-#: how far the curve between gridpoints may exceed the preset before the planner slows it (the
-#: executor accepts LIMIT_TOLERANCE = 2 %)
+#: how far the curve between gridpoints of a motion from a velocity may exceed the preset (it cannot
+#: be slowed: its start velocity would change; from rest an overshoot is slowed away; the executor
+#: accepts LIMIT_TOLERANCE = 2 %)
 CHECK_TOLERANCE = 0.01
 MOVING = 1e-6  # rad/s: a start velocity below this is rest
 TINY = 1e-4  # rad: a path moving no joint farther than this is a step, not a path for toppra
@@ -116,7 +122,12 @@ class Timing:
             # (almost) nowhere to go: a minimum-jerk step to the goal from rest (toppra's solver is
             # ill-conditioned on a path of no length); from a velocity there is no such motion
             return self._step(path[0], path[-1], moving)
-        if ss is None:
+        if ss is None and not moving:
+            # from rest: the path resampled evenly along its length (module docstring; a STOMP path
+            # over its uniform times bunches its waypoints at both ends, where it starts and stops)
+            path = self._even(path)
+            ss = self._length_param(path)
+        elif ss is None:
             ss = np.linspace(0.0, nominal if nominal else self._nominal(path), len(path))
         if moving:
             timed = self._solve(ss, path, np.asarray(v0, float), self._accs)
@@ -284,7 +295,10 @@ class Timing:
         q[0], dq[-1] = path[0], 0.0
         q[-1] = path[-1]
         timed = Timed(times, q, dq)
-        return timed if self.violation(timed, CHECK_TOLERANCE) is None else self._slowed(timed, v0)
+        # from rest the curve keeps the preset itself (an overshoot is slowed away); from a velocity,
+        # which cannot be slowed, it may exceed it by CHECK_TOLERANCE
+        return timed if self.violation(timed, CHECK_TOLERANCE if v0 is not None else 0.0) is None \
+            else self._slowed(timed, v0)
 
     def violation(self, timed: Timed, tolerance: float = 0.0) -> str | None:
         """Why the curve of ``timed`` breaks the preset, or None."""
