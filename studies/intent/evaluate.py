@@ -241,6 +241,17 @@ NOTES = """## How to read it
   hand held still above a cell is what a placement about to land looks like, unless the model has
   seen people rest that way. So they are trained on, and a rest in the lap (the hand rising from
   below the table edge) is the held-out rest instead.
+- Rests laid on the grid (rest style `grid`, 2026-12-15): the independently written generator's
+  people who laid their palm on the grid's far row (docs/intent-foreign.md) showed a way to rest
+  that the population did not have. It is a held-out family of the core model, which passes gamma
+  in each of its six 30 s grid rests (the rest gate on: the palm's fidgets open it) and has 70 % of
+  its first triggers within tolerance there; the shipped model, trained on it, none and 94 %.
+- The shipped model beside the core one, on the same sets (not held out for the shipped one): it
+  is right more often where the core model was weakest (first triggers within tolerance:
+  left-handed 90 -> 92 %, rests in the lap 88 -> 90 %, grid 70 -> 94 %), a little less on the core
+  people (92 -> 89 %), a first trigger 0.01 to 0.07 of the reach later, and more rest frames above
+  gamma (at most 0.78 %, in the lap; none of the 30 s rests). On the other generator's people its
+  triggers are right far more often (docs/intent-foreign.md).
 - Which rule the planner uses: the paper's (`planner.gamma` on `Heatmap.p_hat`). At the planner's
   gamma the posterior rule has at least 90 % of its first triggers within tolerance on every family
   here, where the paper's has not (rests in the lap, left-handed), for a median first trigger about

@@ -318,7 +318,12 @@ def write_doc(path: Path, runs: dict[str, dict[str, Any]], sessions: int, seed: 
              f"gamma {gamma}); do not edit by hand.", "", *head, "",
              "A rest frame is one outside every placement (from 1 s before the hand sets off until 0.5 s after it is "
              "back); the first trigger is the first frame from 1 s before the hand sets off to the release with "
-             "p_hat > gamma, as a fraction of the reach (negative: before the hand moved).", ""]
+             "p_hat > gamma, as a fraction of the reach (negative: before the hand moved).", "",
+             "The models: the shipped `checkpoints/default.pt` is trained on the project's whole population, "
+             "`checkpoints/core_5x10.pt` (the held-out report's) on its core part only; same recipe "
+             "(services/intent/README.md). The project's population has had a palm laid on the grid's near rows "
+             "(rest style `grid`) since these people showed that way of resting (2026-12-15): the shipped model "
+             "has seen the like of the `on_grid` people's rests, not of their reaches, bodies or gaze.", ""]
     for label, summ in runs.items():
         rest, reach, reach_by_rest = _table_lines(summ)
         lines += [f"## {label}", "", *rest, "", *reach, "", *reach_by_rest, ""]
