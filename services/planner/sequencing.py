@@ -6,7 +6,8 @@ ready), or, when the pick ended without the cube in the gripper (a missed grasp)
 pending (blocked first stage, dropped trajectory) is decided again; stages blocked by the person (goal in collision) are retried; the rest of the
 running motion is checked against the person's latest keypoints (person.py) and replanned around the person when they
 moved into it (a ``stop`` trajectory holds the arm where it is when no way around exists; the
-action resumes from there); a predictive motion nothing came of returns to ready. Each of these
+action resumes from there); a predictive motion nothing came of returns to ready (not while the
+person's hand is down on its cell, up to ``predictive_hold_s``). Each of these
 happens at most every ``retry_s`` of sim time, except that a definitive action waiting (at or on
 its way to the hover) for the hand to clear its next goal checks that goal on every tick. While a
 safety layer acts (ssm.py), the final approach also waits for the layer's separation at its goals,
@@ -20,7 +21,7 @@ from dataclasses import replace
 import numpy as np
 
 from services.planner.actions import Action, Decision, Output, Stage
-from services.planner.algorithms import HOVER, Definitive, Predictive
+from services.planner.algorithms import HOVER, Definitive, Predictive, within_tolerance
 from services.planner.collision import VALID_CLEARANCE, World, densify, human_obstacles
 from services.planner.commit import MIN_DWELL_S, Committer
 from services.planner.kinematics import GoalCache, solve_ik
@@ -35,6 +36,8 @@ log = logging.getLogger("handover.planner.sequencing")
 
 #: stages a definitive action only approaches its cube by: a blocked stage after them may cut them short
 APPROACH = (HOVER, "traversal")
+#: a perceived palm this low over the table (m, its centre) is down on a cell: putting a cube there
+HAND_DOWN_M = 0.12
 
 
 def ready_stage() -> Stage:
@@ -121,8 +124,11 @@ class Sequencer:
             return self.return_decision(t)
         if act.kind == "predictive":
             # a prediction nothing came of (no object, the heatmap lost confidence): back to ready,
-            # where the robot waits for the next placement, instead of hovering forever
-            if t - max(s.last_confident_t, s.active_end()) < self.cfg.predictive_abandon_s or s.object_pos is not None:
+            # where the robot waits for the next placement, instead of hovering forever; but not while
+            # the hand is down on the predicted cell, the cube not yet let go (a still hand is quiet in
+            # intent, whose rest gate withholds p_hat)
+            wait = self.cfg.predictive_hold_s if self._hand_down_at(act.goal_cell, t) else self.cfg.predictive_abandon_s
+            if t - max(s.last_confident_t, s.active_end()) < wait or s.object_pos is not None:
                 return None
             s.retry_t = t
             s.count("predictions_abandoned")
@@ -134,6 +140,14 @@ class Sequencer:
         final approach) has the safety layer's separation (ssm.py)."""
         return self.commit.goal_free(stages[0], t) \
             and all(self.commit.guard.clear(st.goal, t, resume=False) for st in stages[1:] if st.keep_clear)
+
+    def _hand_down_at(self, cell, t: float) -> bool:
+        """Whether the perceived palm is low over the table within tolerance of ``cell``."""
+        palm = self.s.person.at(t).get("palm")
+        if palm is None or cell is None or palm[2] > self.goals.grid.table_z + HAND_DOWN_M:
+            return False
+        at = self.goals.grid.cell_of(float(palm[0]), float(palm[1]))
+        return at is not None and within_tolerance(self.cfg, cell, at)
 
     def _rehover(self, act: Action, t: float) -> np.ndarray | None:
         """While a safety layer acts and the person came within its separation (S_p at rest + the

@@ -460,6 +460,30 @@ def test_a_prediction_nothing_came_of_returns_the_arm_to_ready(goals):
     np.testing.assert_allclose(ret.q[-1], arm.READY_Q)
 
 
+def test_a_prediction_waits_while_the_hand_is_down_on_its_cell_holding_the_cube(goals):
+    """The person holds the cube on the predicted cell for 5 s before letting go: intent's rest gate
+    keeps the still hand's heatmaps quiet, but the arm keeps waiting there; once the hand is away from
+    the cell the prediction is abandoned as usual."""
+    m, s = make_manager(goals)
+    (pred,) = trajectories(m.on_heatmap(heatmap(1.0, (2, 3), 0.6)))
+    end = pred.times[-1]
+    m.on_robot_state(RobotState(t=end + 0.05, q=pred.q[-1], dq=np.zeros(7), holding=False, at_ready=False))
+    x, y = s.grid.cell_center(2, 3)
+    palm = (x + 0.01, y, s.grid.table_z + 0.06)
+    quiet_from = end + 0.1
+    for k in range(51):  # 5 s of a still hand on the cell, every heatmap below gamma
+        t = quiet_from + 0.1 * k
+        m.on_keypoints(reaching_person(palm=palm, elbow=(x + 0.22, y - 0.05, 0.12), t=t))
+        m.on_heatmap(heatmap(t, (2, 3), 0.0))
+        assert trajectories(m.tick(t)) == [], t
+    assert "predictions_abandoned" not in m.counters
+    # the hand withdraws, off the grid: abandoned predictive_abandon_s after the last confident map
+    t = quiet_from + 5.2
+    m.on_keypoints(reaching_person(palm=(1.0, 0.1, 0.15), elbow=(1.1, 0.0, 0.2), t=t))
+    (ret,) = trajectories(m.tick(t))
+    assert ret.kind == "return" and m.counters["predictions_abandoned"] == 1
+
+
 def test_a_preemption_the_planned_path_cannot_brake_along_takes_ruckigs_way_from_the_arms_velocity(goals):
     """Definitive (2, 9) detected while the predictive motion to (4, 9) runs near full speed: toppra
     finds no timing from that velocity along STOMP's path (the action would wait for a retry), so the
