@@ -319,7 +319,7 @@ class Committer:
             q, v = self.state_at(t_from)
             return Prefix(np.array([t_from]), q[None], np.array([self.gripper_now(t_from)]), [], [], v[None])
         tr = act.trajectory
-        lag = self.s.lag()  # the robot reaches what is left of its trajectory this much later
+        lag = self.s.lag(t_from)  # the robot reaches what is left of its trajectory this much later
         kept = [(st, e + lag) for st, e in zip(act.stages, act.ends) if e + lag > t_from]
         stages, ends = [st for st, _ in kept], [e for _, e in kept]
         if t_from - lag >= tr.times[-1]:
@@ -340,7 +340,7 @@ class Committer:
         act, r = self.s.active, self.s.robot
         if act is not None:
             tr = act.trajectory
-            q, v = sample(tr, t - self.s.lag())
+            q, v = sample(tr, t - self.s.lag(t))
             if r is None or r.stopped_reason is None:
                 return q, v
         if r is None:

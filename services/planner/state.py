@@ -61,13 +61,19 @@ class PolicyState:
         """When the active action's trajectory will end: its planned end, plus the robot's `lag`."""
         return self.active.end_t + self.lag() if self.active is not None else -np.inf
 
-    def lag(self) -> float:
+    def lag(self, t: float | None = None) -> float:
         """How far the robot runs behind our active trajectory's schedule (robot_sim's safety layer
-        slows its trajectory clock; `RobotState.trajectory_time`), s; 0 when it is on time."""
+        slows its trajectory clock; `RobotState.trajectory_time`), s; 0 when it is on time. At a sim
+        time ``t`` after the last robot state, the clock is taken to run on at the rate it last ran
+        (`RobotState.safety_rate`): a motion planned to start from where the arm will be then starts
+        where the slowed (or stopped) arm is, not where the schedule would have it."""
         act, r = self.active, self.robot
         if act is None or r is None or r.trajectory_time is None or r.trajectory_id != act.trajectory.id:
             return 0.0
-        return max(0.0, r.t - r.trajectory_time)
+        lag = max(0.0, r.t - r.trajectory_time)
+        if t is not None and r.safety_rate is not None and t > r.t:
+            lag += (1.0 - min(max(r.safety_rate, 0.0), 1.0)) * (t - r.t)
+        return lag
 
     def new_id(self, kind: str) -> str:
         return f"{kind}-{next(self.ids)}"

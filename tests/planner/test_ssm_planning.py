@@ -74,3 +74,29 @@ def test_with_ssm_the_definitive_action_hovers_clear_of_the_hand_and_approaches_
     (approach,) = trajectories(m.tick(t))
     assert approach.stage == "pregrasp+grasp+close+lift"
     assert approach.times[0] <= t + s.planner.start_latency_s + 1e-9
+
+
+def test_a_motion_planned_while_the_layer_stops_the_arm_starts_where_the_stopped_arm_is(goals):
+    """The layer holds the arm (rate 0) 0.3 s into a predictive motion; a new motion decided now
+    starts 0.1 s later (the planner's latency): from where the arm stands, not from where the
+    schedule would have taken it in those 0.1 s."""
+    from services.planner.motion import sample
+
+    m, s = make_manager(goals)
+    m.on_robot_state(robot_at_ready(0.9, ssm=True))
+    (pred,) = trajectories(m.on_heatmap(heatmap(1.0, CELL, 0.6)))
+    t_clock = pred.times[0] + 0.3
+    q_held, _ = sample(pred, t_clock)
+    now = t_clock + 0.2  # the arm stopped for 0.2 s already: 0.2 s behind its schedule
+    m.on_robot_state(RobotState(t=now, q=q_held, dq=np.zeros(7), holding=False, at_ready=False,
+                                trajectory_id=pred.id, trajectory_time=t_clock, safety_rate=0.0,
+                                safety_rest_m=REST_M, safety_resume_m=RESUME_M))
+    start = now + s.planner.start_latency_s
+    q, _ = m.commit.state_at(start)
+    np.testing.assert_allclose(q, q_held, atol=1e-9)
+    # at full rate the clock runs on: then the schedule's state 0.1 s on
+    m.on_robot_state(RobotState(t=now, q=q_held, dq=np.zeros(7), holding=False, at_ready=False,
+                                trajectory_id=pred.id, trajectory_time=t_clock, safety_rate=1.0,
+                                safety_rest_m=REST_M, safety_resume_m=RESUME_M))
+    q_on, _ = sample(pred, t_clock + s.planner.start_latency_s)
+    np.testing.assert_allclose(m.commit.state_at(start)[0], q_on, atol=1e-9)
