@@ -42,7 +42,8 @@ def test_the_shipped_model_is_trained_on_the_whole_population_and_the_held_out_r
     from studies.intent.sessions import CORE, HELD_OUT, SETS
 
     shipped, core = Checkpoint.load(DEFAULT_CHECKPOINT), Checkpoint.load(CORE_CHECKPOINT)
-    assert SETS[shipped.dataset["train"]].families == {}, "every family: no restriction"
+    fine = Checkpoint.load(CHECKPOINT_DIR / "grid_10x20.pt")
+    assert SETS[shipped.dataset["train"]].families == SETS[fine.dataset["train"]].families == {}, "every family"
     assert SETS[core.dataset["train"]].families == CORE and SETS[core.dataset["val"]].families == CORE
     for name, family in HELD_OUT.items():  # a held-out family is people the core model never saw
         assert all(not set(labels) & set(CORE[dim]) for dim, labels in family.items()), name
