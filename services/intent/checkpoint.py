@@ -99,6 +99,17 @@ def find_checkpoint(path: Path | None, n: int, m: int) -> Path:
         f"--set grid.n={n} --set grid.m={m} [--set grid.cell=...] --out FILE` and set intent.checkpoint=FILE")
 
 
+def core_checkpoint(n: int, m: int) -> Path:
+    """The shipped core-trained checkpoint for an n x m grid (`CORE_CHECKPOINT` is the 5 x 10 one);
+    FileNotFoundError, saying so, for a grid it was not trained on."""
+    path = CHECKPOINT_DIR / f"core_{n}x{m}.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"no shipped core-trained intent checkpoint for a {n}x{m} grid (only "
+                                f"{CORE_CHECKPOINT.name}); train one with `python -m studies.intent.train "
+                                f"--set grid.n={n} --set grid.m={m} --out {path}`")
+    return path
+
+
 def cue_checkpoint(cue: str, n: int, m: int) -> Path:
     """The shipped checkpoint of a model that sees one cue only (gesture or gaze) on an n x m grid."""
     path = CHECKPOINT_DIR / f"{cue}_{n}x{m}.pt"

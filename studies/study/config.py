@@ -124,15 +124,13 @@ def settings_overrides(config: StudyConfig, base: dict[str, Any] | None = None) 
         safety["v_h_mode"] = config.v_h_mode
     if config.v_h_floor is not None:
         safety["v_h_floor"] = config.v_h_floor
-    if config.features == "core":
-        from services.intent.checkpoint import CORE_CHECKPOINT
-
-        section("intent")["checkpoint"] = str(CORE_CHECKPOINT)
-    elif config.features != "all":
-        from services.intent.checkpoint import cue_checkpoint
+    if config.features != "all":
+        from services.intent.checkpoint import core_checkpoint, cue_checkpoint
 
         grid = Settings(**out).grid
-        section("intent")["checkpoint"] = str(cue_checkpoint(config.features, grid.n, grid.m))
+        path = core_checkpoint(grid.n, grid.m) if config.features == "core" else \
+            cue_checkpoint(config.features, grid.n, grid.m)
+        section("intent")["checkpoint"] = str(path)
     return out
 
 

@@ -230,6 +230,8 @@ def test_a_single_cue_study_on_a_grid_with_no_such_model_is_refused_with_the_rea
 
     with pytest.raises(ValueError, match="no shipped gaze-only intent checkpoint for a 4x4 grid"):
         preflight(StudyConfig(features="gaze", grid=(4, 4)))
+    with pytest.raises(ValueError, match="no shipped core-trained intent checkpoint for a 4x4 grid"):
+        preflight(StudyConfig(features="core", grid=(4, 4)))
     assert handover(["study", "--features=gesture", "--grid=4x4", f"--out={tmp_path}", "--no-progress"]) == 2
     assert "gesture-only" in capsys.readouterr().err
 
