@@ -46,8 +46,9 @@ class PlannerConfig(BaseModel):
     retry_s: float = Field(0.1, gt=0, description="retry a blocked motion after this much sim time")
     predictive_abandon_s: float = Field(2.0, gt=0, description="back to ready after a prediction nothing came of")
     predictive_hold_s: float = Field(
-        8.0, gt=0, description="... or after this long while the perceived palm is down on the predicted cell "
-                               "(the person still holding the cube there: intent's rest gate quiets a still hand)")
+        8.0, gt=0, description="back to ready after a prediction nothing came of while the perceived palm is down "
+                               "on the predicted cell (the person still holding the cube there: intent's rest "
+                               "gate quiets a still hand)")
     status_period_s: float = Field(0.2, gt=0, description="service: re-publish the status this often (wall) while moving")
     # reconciling with the measured state (services/planner/README.md)
     reconcile_grace_s: float = Field(
