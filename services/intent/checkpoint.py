@@ -99,22 +99,22 @@ def find_checkpoint(path: Path | None, n: int, m: int) -> Path:
         f"--set grid.n={n} --set grid.m={m} [--set grid.cell=...] --out FILE` and set intent.checkpoint=FILE")
 
 
+def _shipped_for_grid(name: str, what: str, train_options: str, n: int, m: int, note: str = "") -> Path:
+    """``checkpoints/<name>_<n>x<m>.pt``; FileNotFoundError naming the ``what`` model and how to train it."""
+    path = CHECKPOINT_DIR / f"{name}_{n}x{m}.pt"
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"no shipped {what} intent checkpoint for a {n}x{m} grid{note}; train one with `python -m "
+            f"studies.intent.train {train_options}--set grid.n={n} --set grid.m={m} --out {path}`")
+    return path
+
+
 def core_checkpoint(n: int, m: int) -> Path:
     """The shipped core-trained checkpoint for an n x m grid (`CORE_CHECKPOINT` is the 5 x 10 one);
     FileNotFoundError, saying so, for a grid it was not trained on."""
-    path = CHECKPOINT_DIR / f"core_{n}x{m}.pt"
-    if not path.is_file():
-        raise FileNotFoundError(f"no shipped core-trained intent checkpoint for a {n}x{m} grid (only "
-                                f"{CORE_CHECKPOINT.name}); train one with `python -m studies.intent.train "
-                                f"--set grid.n={n} --set grid.m={m} --out {path}`")
-    return path
+    return _shipped_for_grid("core", "core-trained", "", n, m, f" (only {CORE_CHECKPOINT.name})")
 
 
 def cue_checkpoint(cue: str, n: int, m: int) -> Path:
     """The shipped checkpoint of a model that sees one cue only (gesture or gaze) on an n x m grid."""
-    path = CHECKPOINT_DIR / f"{cue}_{n}x{m}.pt"
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"no shipped {cue}-only intent checkpoint for a {n}x{m} grid; train one with `python -m "
-            f"studies.intent.train --features {cue} --set grid.n={n} --set grid.m={m} --out {path}`")
-    return path
+    return _shipped_for_grid(cue, f"{cue}-only", f"--features {cue} ", n, m)
