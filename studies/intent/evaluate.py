@@ -156,11 +156,15 @@ def evaluate(ckpt: Checkpoint, settings: Settings, cache: Path, progress: bool =
     return families, rests
 
 
+def _parts(families: list[Family]) -> tuple[list[Family], list[Family], list[Family]]:
+    """The held-out families, the validation one, and every one but validation."""
+    return ([f for f in families if f.name.startswith("held out")], [f for f in families if f.name == VALIDATION],
+            [f for f in families if f.name != VALIDATION])
+
+
 def write_doc(path: Path, ckpt: Checkpoint, ckpt_name: str, families: list[Family], rests: dict[str, list[LiveRun]],
               gamma: float, shipped: tuple[Checkpoint, str, list[Family], dict[str, list[LiveRun]]] | None = None) -> bool:
-    held_out = [f for f in families if f.name.startswith("held out")]
-    validation = [f for f in families if f.name == VALIDATION]
-    tested = [f for f in families if f.name != VALIDATION]
+    held_out, validation, tested = _parts(families)
     floors = {rule: targets_table(held_out, gamma, rule) for rule in RULES}
     met = floors["paper"][1]
     info = ckpt.dataset
@@ -199,6 +203,7 @@ def write_doc(path: Path, ckpt: Checkpoint, ckpt_name: str, families: list[Famil
     lines += ["## 30 s rests of every rest style (no placement at all)", "", rest_table(rests, gamma)]
     if shipped is not None:
         s_ckpt, s_name, s_families, s_rests = shipped
+        s_held_out, _, s_tested = _parts(s_families)
         s_info = s_ckpt.dataset
         lines += ["## The shipped model, trained on every family (not a held-out test)", "",
                   f"`{s_name}`: the same recipe trained on the set `{s_info.get('train')}` "
@@ -209,8 +214,8 @@ def write_doc(path: Path, ckpt: Checkpoint, ckpt_name: str, families: list[Famil
                   "does for such people, not how it generalises; docs/intent-foreign.md tries it on people of "
                   "another generator.", "",
                   "Issue 12's floors (paper rule):", "",
-                  targets_table([f for f in s_families if f.name.startswith("held out")], gamma, "paper")[0], "",
-                  family_table([f for f in s_families if f.name != VALIDATION], gamma, "paper"), "",
+                  targets_table(s_held_out, gamma, "paper")[0], "",
+                  family_table(s_tested, gamma, "paper"), "",
                   rest_table(s_rests, gamma)]
     for rule in RULES:
         lines += [f"## Trade-off of the {rule} rule (all held-out families pooled)", "", curve_table(held_out, gammas, rule)]
