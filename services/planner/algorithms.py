@@ -210,7 +210,7 @@ class Definitive:
     def _approach(self, q_from: np.ndarray, qp: np.ndarray) -> list[np.ndarray]:
         """Top-down poses on the straight TCP line from ``q_from``'s position to the pre-grasp's
         (`APPROACH_SHARES` of the way), IK seeded along the joint-space line between them."""
-        if not APPROACH_SHARES:
+        if not APPROACH_SHARES:  # none configured (the test compares the waits without them)
             return []
         p0, pg = tcp_pose(q_from)[1], tcp_pose(qp)[1]
         share = np.asarray(APPROACH_SHARES, float)[:, None]
@@ -228,5 +228,5 @@ class Definitive:
         def time(a, b) -> float:
             return float(np.max(np.abs(b - a) / vel))
 
-        key = [time(q_from, w) + time(w, qp) + WAIT_REST_WEIGHT * time(w, qp) for w in waits]
+        key = [time(q_from, w) + (1.0 + WAIT_REST_WEIGHT) * time(w, qp) for w in waits]
         return [waits[k] for k in np.argsort(key, kind="stable")]
