@@ -48,6 +48,15 @@ HOVER_LEVELS = 3
 APPROACH_SHARES = (0.25, 0.5, 0.75)
 #: ranking the waiting poses: the time left from one to the pre-grasp counts this much beside the detour
 WAIT_REST_WEIGHT = 0.25
+#: while a safety layer acts, a definitive action's waiting pose may rise this many `ssm.HOVER_STEP_M`
+#: above the waits (0.32 m): over the cube the hand's separation grows fastest upwards
+SSM_HOVER_UP_STEPS = 8
+
+
+def joint_time(velocity: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """The time from a to b of the joint that takes longest at ``velocity`` (rad/s): how waiting poses
+    are ranked."""
+    return float(np.max(np.abs(np.asarray(b) - a) / velocity))
 
 
 def within_tolerance(cfg: PlannerConfig, a, b) -> bool:
@@ -104,12 +113,16 @@ class Predictive:
         return d
 
     def goal(self, cell, t: float) -> np.ndarray:
-        """The traversal pose of ``cell``; while a safety layer acts, the nearest pose to it that keeps
-        its separation from the person and from their hand put down at the cell (ssm.py)."""
+        """The traversal pose of ``cell``; while a safety layer acts, a pose that keeps its separation
+        from the person and from their hand put down at the cell (ssm.py)."""
         q = self.goals.goal("traverse", cell)
         x, y = self.goals.grid.cell_center(*cell)
         guard = self.commit.guard
-        hover = guard.hover(q, t, guard.hand_point(x, y), self.commit.world(t))
+        qp, vel = self.goals.goal("pregrasp", cell), self.commit.limits.velocity
+        at = guard.hand_point(x, y)
+        # of the poses that keep the separation and the overhead camera's view of the cell, the one
+        # with the least way left to the pre-grasp once the cube is seen
+        hover = guard.hover(q, t, at, self.commit.world(t), cost=lambda w: joint_time(vel, w, qp), view=at)
         return q if hover is None else hover
 
 
@@ -183,9 +196,11 @@ class Definitive:
             waits = [qh, *lower, *self._approach(q_from, qp)]
             free = [q for q in self._by_way(waits, q_from, qp) if self.commit.goal_free(Stage(HOVER, q, 1.0), t)]
             q_hover = free[0] if free else qh
-            # while a safety layer acts: where it lets the arm move at full rate once the hand withdraws
+            # while a safety layer acts: where it lets the arm move at full rate once the hand withdraws,
+            # the least way to the pre-grasp of those (up from the waits is allowed: the cube is seen)
             guard = self.commit.guard
-            safe = guard.hover(q_hover, t, guard.hand_point(float(pos[0]), float(pos[1])), self.commit.world(t))
+            safe = guard.hover(waits, t, guard.hand_point(float(pos[0]), float(pos[1])),
+                               self.commit.world(t), cost=self._way_cost(q_from, qp), up_steps=SSM_HOVER_UP_STEPS)
             pick.insert(0, Stage(HOVER, q_hover if safe is None else safe, 1.0))
         if continuing:
             prefix = self.commit.prefix(t + self.cfg.start_latency_s)
@@ -223,10 +238,10 @@ class Definitive:
         through them, then the nearest the pre-grasp (each in time at the preset's speed, of the
         joint that takes longest: the arm keeps moving towards the pre-grasp until the hand clears
         it, and what is left then is the shortest)."""
-        vel = self.commit.limits.velocity
-
-        def time(a, b) -> float:
-            return float(np.max(np.abs(b - a) / vel))
-
-        key = [time(q_from, w) + (1.0 + WAIT_REST_WEIGHT) * time(w, qp) for w in waits]
+        key = [*map(self._way_cost(q_from, qp), waits)]
         return [waits[k] for k in np.argsort(key, kind="stable")]
+
+    def _way_cost(self, q_from: np.ndarray, qp: np.ndarray):
+        """`_by_way`'s key: a waiting pose -> the time from ``q_from`` through it, the rest weighted."""
+        vel = self.commit.limits.velocity
+        return lambda w: joint_time(vel, q_from, w) + (1.0 + WAIT_REST_WEIGHT) * joint_time(vel, w, qp)

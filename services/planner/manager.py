@@ -27,6 +27,7 @@ from services.planner.person import PersonModel
 from services.planner.reconcile import Reconciler
 from services.planner.sequencing import Sequencer, ready_stage
 from services.planner.ssm import SeparationGuard
+from shared.workcell.overhead import overhead_camera_pos
 from services.planner.state import PolicyState
 from shared.contract.messages import Heatmap, HumanKeypoints, ObjectDetection, RobotState, TrialEvent
 from shared.runtime.config import Settings
@@ -56,7 +57,7 @@ class ActionManager:
         self.lock = threading.RLock()
         self.state = PolicyState(mode=self.cfg.mode, person=PersonModel(self.cfg.keypoint_hold_s))
         self.reconciler = Reconciler(self.state, self.cfg)
-        self.guard = SeparationGuard(self.state, self.grid.table_z, self.goals.yaw)
+        self.guard = SeparationGuard(self.state, self.grid.table_z, self.goals.yaw, overhead_camera_pos(self.grid))
         self.commit = Committer(self.state, settings, self.motion, clock, self.lock, self.guard)
         self.predictive = Predictive(self.state, self.cfg, self.goals, self.commit)
         self.definitive = Definitive(self.state, self.cfg, self.grid, self.goals, self.commit)

@@ -20,12 +20,12 @@ With SSM off (no ``safety_rest_m`` in the robot state) nothing here changes a pl
 """
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
 from services.planner.collision import World, skeleton
-from services.planner.kinematics import solve_ik, tcp_pose
+from services.planner.kinematics import SPHERES, solve_ik, sphere_centres, tcp_pose
 from services.planner.state import PolicyState
 from shared.workcell.geometry import top_down_rotation
 from shared.workcell.markers import CUBE_SIZE
@@ -38,6 +38,10 @@ HOVER_UP_STEPS = 4  # up to 0.16 m above the usual pose
 #: folded arm's wrist comes near the robot's head (measured in MuJoCo over every cell's candidates:
 #: contact below 0.34 m, within 2 cm below 0.38 m), and so do the motions there
 MIN_REACH_M = 0.40
+#: a predictive waiting pose keeps its spheres this far from the overhead camera's ray to its cell's cube:
+#: measured against the renderer and perception's detector on 1000 shifted traversal poses over every
+#: cell, none that kept 0.02 m hid the cube (38 of the 814 the camera saw came nearer)
+VIEW_CLEARANCE_M = 0.03
 APPROACH_BUFFER_M = 0.02  # the final approach starts once its goals keep S_p at rest + this much
 
 
@@ -54,8 +58,11 @@ def placed_hand(points: Mapping[str, np.ndarray], at: np.ndarray) -> dict[str, n
 class SeparationGuard:
     """The separation the safety layer needs, and the poses that keep it (module docstring)."""
 
-    def __init__(self, state: PolicyState, table_z: float, yaw: float) -> None:
+    def __init__(self, state: PolicyState, table_z: float, yaw: float, camera: np.ndarray | None = None) -> None:
+        """``camera``: the overhead camera's position (shared/workcell/overhead.py), whose view of a
+        cell a predictive waiting pose keeps; None: not checked."""
         self.s, self.table_z, self.yaw = state, table_z, yaw
+        self.camera = None if camera is None else np.asarray(camera, float)
 
     def needed(self, resume: bool = True) -> float | None:
         """S_p at rest + the resume margin as the layer reports them (``resume`` False: +
@@ -100,33 +107,69 @@ class SeparationGuard:
         worlds = self.skeletons(t)
         return lambda q: float(self.separation(worlds, q)) >= need
 
-    def hover(self, q_ref: np.ndarray, t: float, at: np.ndarray, world: World) -> np.ndarray | None:
-        """The waiting pose for ``q_ref`` (top-down) at sim time t: ``q_ref`` itself when it keeps the
-        needed separation + `HOVER_BUFFER_M` from the person and their hand placed at ``at``, else the
-        nearest such pose (the TCP towards the robot and up, at least `MIN_REACH_M` from its base) valid in
-        ``world``; the farthest from the person found when none keeps it (``q_ref`` when none is valid);
-        None with no layer acting."""
+    def view_gap(self, q: np.ndarray, point: np.ndarray) -> np.ndarray:
+        """How far (m) the arm's spheres at configurations q (K, 7) keep from the overhead camera's ray
+        to ``point`` (negative: the arm is on it); inf with no camera known."""
+        if self.camera is None:
+            return np.full(len(q), np.inf)
+        ray = np.asarray(point, float) - self.camera
+        length = float(np.linalg.norm(ray))
+        ray = ray / length
+        w = sphere_centres(q) - self.camera  # (K, S, 3)
+        along = np.clip(w @ ray, 0.0, length)
+        off = np.linalg.norm(w - along[..., None] * ray, axis=-1)
+        return (off - SPHERES.radius).min(axis=-1)
+
+    def hover(self, refs: np.ndarray | list[np.ndarray], t: float, at: np.ndarray, world: World,
+              cost: Callable[[np.ndarray], float] | None = None, up_steps: int = HOVER_UP_STEPS,
+              view: np.ndarray | None = None) -> np.ndarray | None:
+        """The waiting pose for the reference poses ``refs`` (top-down; one pose, or several best
+        first) at sim time t: a reference itself when it keeps the needed separation +
+        `HOVER_BUFFER_M` from the person and their hand placed at ``at``, else the nearest such pose
+        (the TCP towards the robot and up to ``up_steps`` steps, at least `MIN_REACH_M` from its base)
+        valid in ``world``; the farthest from the person found when none keeps it (the first reference
+        when none is valid); None with no layer acting.
+
+        Without ``cost`` the first reference that keeps it is taken, else the nearest shift of the
+        first (rather back than up). With ``cost`` (q -> seconds: the way to the pre-grasp through
+        the pose) the cheapest of all the poses that keep it: a shift upwards leaves the arm's joints
+        nearer where they were, one towards the robot turns the shoulder (measured at [2, 2]: 0.2 m
+        back made the pre-grasp stage 1.0 s instead of 0.6 s). ``view``: a point (the cell a
+        predictive pose waits for) the overhead camera must keep seeing: a shift whose spheres come
+        within `VIEW_CLEARANCE_M` of the camera's ray to it is not taken."""
         need = self.needed()
         if need is None:
             return None
+        refs = [np.asarray(q, float) for q in (refs if isinstance(refs, list) else [refs])]
         worlds = self.skeletons(t, at)
         need += HOVER_BUFFER_M
-        if float(self.separation(worlds, q_ref)) >= need and world.is_valid(q_ref):
-            return q_ref
-        _, p_ref = tcp_pose(q_ref)
+        if cost is None:
+            for q in refs:
+                if float(self.separation(worlds, q)) >= need and world.is_valid(q):
+                    return q
         back = -HOVER_STEP_M * np.arange(HOVER_BACK_STEPS)
-        up = HOVER_STEP_M * np.arange(HOVER_UP_STEPS + 1)
+        up = HOVER_STEP_M * np.arange(up_steps + 1)
         dx, dz = (a.ravel() for a in np.meshgrid(back, up))
-        keep = (dx != 0) | (dz != 0)
-        dx, dz = dx[keep], dz[keep]
-        order = np.argsort(np.hypot(dx, 1.5 * dz))  # rather back than up: the camera's view of the cell
-        targets = p_ref + np.stack([dx[order], np.zeros(len(order)), dz[order]], axis=1)
-        seeds = np.broadcast_to(q_ref, (len(targets), 7))
+        order = np.argsort(np.hypot(dx, 1.5 * dz), kind="stable")  # rather back than up (the camera)
+        dx, dz = dx[order], dz[order]  # the reference itself first
+        chosen = refs if cost is not None else refs[:1]
+        shifts = np.stack([dx, np.zeros(len(dx)), dz], axis=1)
+        targets = np.concatenate([tcp_pose(q)[1] + shifts for q in chosen])
+        seeds = np.repeat(np.stack(chosen), len(shifts), axis=0)
         q, e = solve_ik(targets, top_down_rotation(self.yaw), seeds, nominal=seeds, iters=20)
-        sep = np.where(e < 1e-3,  # as the definitive action's hovers (algorithms.py)
-                        self.separation(worlds, q), -np.inf)
-        for k in np.flatnonzero(sep >= need):
+        q[::len(shifts)] = chosen  # each reference as it is (no IK residual)
+        e[::len(shifts)] = 0.0
+        reach = np.hypot(targets[:, 0], targets[:, 1])
+        ok = (e < 1e-3) & (reach >= MIN_REACH_M)  # reached, as the definitive action's hovers (algorithms.py)
+        if view is not None:
+            ok &= self.view_gap(q, view) >= VIEW_CLEARANCE_M
+        ok[::len(shifts)] = True
+        sep = np.where(ok, self.separation(worlds, q), -np.inf)
+        keeping = np.flatnonzero(sep >= need)
+        if cost is not None:
+            keeping = sorted(keeping, key=lambda k: cost(q[k]))
+        for k in keeping:
             if world.is_valid(q[k]):
                 return q[k]
         best = int(np.argmax(sep))
-        return q[best] if np.isfinite(sep[best]) and world.is_valid(q[best]) else q_ref
+        return q[best] if np.isfinite(sep[best]) and world.is_valid(q[best]) else chosen[0]

@@ -19,6 +19,7 @@ from services.robot_sim.mjcf import BOX, CUBE_CA, CUBE_CT, PLANE, TABLE_CA, TABL
 from services.robot_sim.person_model import ARM_GEOMS, BODY_GEOMS, add_person
 from services.robot_sim.robot_model import GRIPPER_BODIES, ROBOT_BODIES, add_robot
 from shared.workcell.geometry import look_at_quat
+from shared.workcell.overhead import OVERHEAD_HEIGHT_M, overhead_camera_pos
 
 N_CUBES = 3
 PARK = np.array([1.8, 0.0, -0.5])  # where unused cubes wait (out of every camera's view)
@@ -49,10 +50,9 @@ def layout_for(settings: Settings) -> Layout:
     x_far = g.x0 + g.n * g.cell
     half_w = 0.5 * g.m * g.cell
     seat_x = x_far + 0.32
-    cx = g.x0 + 0.5 * g.n * g.cell
     # the overhead camera sees the whole grid plus a margin: image x along world -y, 4:3 aspect
     aspect = settings.sim.camera_width / settings.sim.camera_height
-    height = 1.2
+    height = OVERHEAD_HEIGHT_M
     need_v = 0.5 * g.n * g.cell + 0.08
     need_h = half_w + 0.08
     fovy = 2 * np.degrees(np.arctan(max(need_v, need_h / aspect) / height))
@@ -64,7 +64,7 @@ def layout_for(settings: Settings) -> Layout:
         # on the robot's base column, beside the arm, so the arm at ready does not block the view
         base_cam_pos=(0.05, g.y_center - half_w - 0.05, g.table_z + 0.60),
         base_cam_target=(seat_x - 0.25, g.y_center, g.table_z + 0.18),
-        overhead_pos=(cx, g.y_center, g.table_z + height),
+        overhead_pos=tuple(float(v) for v in overhead_camera_pos(g)),
         overhead_fovy=float(min(fovy, 120.0)),
     )
 
