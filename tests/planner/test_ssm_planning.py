@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from services.planner.algorithms import joint_time
 from services.planner.collision import skeleton
 from services.planner.person import points_of
+from services.planner.ssm import VIEW_CLEARANCE_M
 from shared.contract.messages import RobotState
 from shared.workcell import arm
 from tests.planner.conftest import reaching_person
@@ -100,3 +102,59 @@ def test_a_motion_planned_while_the_layer_stops_the_arm_starts_where_the_stopped
                                 safety_rest_m=REST_M, safety_resume_m=RESUME_M))
     q_on, _ = sample(pred, t_clock + s.planner.start_latency_s)
     np.testing.assert_allclose(m.commit.state_at(start)[0], q_on, atol=1e-9)
+
+
+CELLS = [(0, 2), (1, 7), (2, 5), (3, 1), (4, 4), (4, 8)]
+
+
+def way_left(m, q, cell) -> float:
+    return joint_time(m.commit.limits.velocity, q, m.goals.goal("pregrasp", cell))
+
+
+def test_with_ssm_the_predictive_goal_keeps_the_cameras_view_of_its_cell_and_the_least_way_to_the_pregrasp(goals):
+    """Of the poses that keep the separation, the predictive goal is the one with the least way left to
+    the pre-grasp that leaves the cell in the overhead camera's view (the cube must still be seen):
+    never a longer way than the nearest shift of the traversal pose that keeps the view, shorter for
+    some cells; and the nearest shift alone (the rule before) would have put the arm on the camera's
+    ray to the cube for some cells."""
+    shorter = hidden_before = 0
+    for cell in CELLS:
+        m, s = make_manager(goals)
+        m.on_robot_state(robot_at_ready(0.9, ssm=True))
+        kp = hand_at(s, cell, 0.9)
+        m.on_keypoints(kp)
+        (pred,) = trajectories(m.on_heatmap(heatmap(1.0, cell, 0.6)))
+        goal = pred.q[-1]
+        x, y = s.grid.cell_center(*cell)
+        at = m.guard.hand_point(x, y)
+        assert separation(kp, goal) >= REST_M + RESUME_M
+        assert m.guard.view_gap(goal[None], at)[0] >= VIEW_CLEARANCE_M
+        traversal, world = goals.goal("traverse", cell), m.commit.world(1.0)
+        nearest = m.guard.hover(traversal, 1.0, at, world, view=at)
+        assert way_left(m, goal, cell) <= way_left(m, nearest, cell) + 1e-9
+        shorter += way_left(m, goal, cell) < way_left(m, nearest, cell) - 0.02
+        hidden_before += m.guard.view_gap(m.guard.hover(traversal, 1.0, at, world)[None], at)[0] < 0.0
+    assert shorter >= 1 and hidden_before >= 2
+
+
+def test_with_ssm_the_definitive_hover_is_the_one_with_the_least_way_to_the_pregrasp(goals):
+    """While the hand still covers the cube the definitive action waits where the layer lets it move
+    (outside S_p at rest + the resume margin of the hand) and, of those poses, where the way there and
+    on to the pre-grasp is least: never more than the nearest shift of the best free wait (the rule
+    before), less for some (rising over the cube turns the shoulder less than backing off)."""
+    shorter = 0
+    for cell in CELLS:
+        m, s = make_manager(goals)
+        m.on_robot_state(robot_at_ready(1.2, ssm=True))
+        kp = hand_at(s, cell, 1.2)
+        m.on_keypoints(kp)
+        (hover,) = trajectories(m.on_detection(detection(s, 1.25, cell)))
+        assert hover.stage == "hover" and separation(kp, hover.q[-1]) >= REST_M + RESUME_M
+        pos = np.asarray(detection(s, 1.25, cell).pos)
+        qh, qp = m.definitive._goals_at(list(cell), pos)[:2]
+        nearest = m.guard.hover(qh, 1.25, m.guard.hand_point(pos[0], pos[1]), m.commit.world(1.25))
+        assert separation(kp, nearest) >= REST_M + RESUME_M
+        cost = m.definitive._way_cost(arm.READY_Q, qp)
+        assert cost(hover.q[-1]) <= cost(nearest) + 1e-6
+        shorter += cost(hover.q[-1]) < cost(nearest) - 0.02
+    assert shorter >= 1
