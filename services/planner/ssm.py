@@ -8,10 +8,12 @@ the planner from sending the arm where the layer would stop it. While the layer 
 the same separation, to the same skeleton (`collision.separation`), from what perception reports:
 
 - a waiting pose (the predictive goal; a definitive action's hover while the hand still covers the
-  cube) is the pose nearest its usual one, towards the robot and above it, that keeps S_p at rest +
-  the resume margin + `HOVER_BUFFER_M` from the person as perceived *and* from their hand placed at
-  the cell it is going to (the heatmap's, or the detected cube's), so the arm is not stopped on a
-  path through the hand and moves at full rate the moment the hand withdraws;
+  cube) keeps S_p at rest + the resume margin + `HOVER_BUFFER_M` from the person as perceived *and*
+  from their hand placed at the cell it is going to (the heatmap's, or the detected cube's), so the
+  arm is not stopped on a path through the hand and moves at full rate the moment the hand
+  withdraws: of the usual pose and its shifts towards the robot and up that keep it, the one with
+  the least way left to the pre-grasp (a predictive one also keeps the overhead camera's view of
+  its cell: `view_gap`);
 - the final approach (pre-grasp, grasp) starts only once its goals keep S_p at rest +
   `APPROACH_BUFFER_M` from the perceived person (`Stage.keep_clear`): the layer would not stop the arm
   there (a resting hand a little nearer than the resume margin must not hold the arm for good).
