@@ -135,14 +135,17 @@ def breakdown(log: PlacementLog) -> dict[str, float]:
     definitive trajectory with the pre-grasp). Each boundary is kept between the one before and the
     grasp, so the rows are >= 0 and add up to the idle time."""
     trajs = [tr for tr in log.definitive_trajectories if log.t_grasp is None or tr[1] <= log.t_grasp]
-    with_pregrasp = [tr for tr in trajs if "pregrasp" in tr[2] and len(tr[3]) == len(tr[2]) + 1]
+    timed = [tr for tr in trajs if len(tr[3]) == len(tr[2]) + 1]
+    with_pregrasp = [tr for tr in timed if "pregrasp" in tr[2]]
     if log.t_release is None or log.t_detect is None or log.t_grasp is None or not with_pregrasp:
         return {}
     last = with_pregrasp[-1]
     k = last[2].index("pregrasp")
-    stage_end = dict(zip(last[2], last[3][1:]))
-    bounds = [log.t_release, log.t_detect, with_pregrasp[0][0], last[3][k], stage_end["pregrasp"],
-              stage_end.get("grasp", log.t_grasp), log.t_grasp]
+    # the descent ends where the last trajectory with it planned it: it may have been planned again
+    # after the pre-grasp (a replan around the person, a grasp stage that waited), or not planned at all
+    with_grasp = [tr for tr in timed if "grasp" in tr[2] and tr[0] >= last[0]]
+    grasp_end = dict(zip(with_grasp[-1][2], with_grasp[-1][3][1:]))["grasp"] if with_grasp else log.t_grasp
+    bounds = [log.t_release, log.t_detect, with_pregrasp[0][0], last[3][k], last[3][k + 1], grasp_end, log.t_grasp]
     for i in range(1, len(bounds)):
         bounds[i] = min(max(bounds[i], bounds[i - 1]), log.t_grasp)
     return {name: bounds[i + 1] - bounds[i] for i, name in enumerate(BREAKDOWN)}

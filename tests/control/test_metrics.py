@@ -109,6 +109,28 @@ def test_the_breakdown_splits_the_idle_time_where_it_is_spent():
     assert sum(m[k] for k in BREAKDOWN) == pytest.approx(m["idle_time"])
 
 
+def test_a_descent_planned_again_after_the_pregrasp_ends_where_the_new_plan_ends_it():
+    # the pre-grasp runs to 12.3; the rest is planned again at 12.35 (a replan around the person):
+    # the descent ends at 12.75 as that plan has it, not at 12.55 as the first one had it
+    log = log_with(t0=10.0, t_release=11.0, t_detect=11.15, t_grasp=13.0)
+    log.definitive_trajectories = [
+        (11.6, 11.7, ("pregrasp", "grasp", "close", "lift"), (11.9, 12.3, 12.55, 12.75, 13.2)),
+        (12.35, 12.45, ("grasp", "close", "lift"), (12.45, 12.75, 12.95, 13.4)),
+    ]
+    m = placement_metrics(log, GRID)
+    assert m["bd_pregrasp_s"] == pytest.approx(0.4)
+    assert m["bd_descend_s"] == pytest.approx(0.45)
+    assert m["bd_close_s"] == pytest.approx(0.25)
+    # a pre-grasp planned alone (its descent waited for the hand), the descent a trajectory of its own
+    log.definitive_trajectories = [
+        (11.6, 11.7, ("pregrasp",), (11.9, 12.3)),
+        (12.4, 12.5, ("grasp", "close", "lift"), (12.5, 12.75, 12.95, 13.4)),
+    ]
+    m = placement_metrics(log, GRID)
+    assert (m["bd_pregrasp_s"], m["bd_descend_s"], m["bd_close_s"]) == pytest.approx((0.4, 0.45, 0.25))
+    assert sum(m[k] for k in BREAKDOWN) == pytest.approx(m["idle_time"])
+
+
 def test_no_breakdown_is_invented_without_a_pregrasp_trajectory():
     log = log_with(t0=10.0, t_release=11.0, t_detect=11.15, t_grasp=13.0)
     log.definitive_trajectories = [(11.15, 11.25, ("traversal",), (11.25, 11.9))]
