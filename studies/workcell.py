@@ -100,6 +100,10 @@ class InProcessWorkcell:
     def robot_state(self) -> RobotState | None:
         return self._state
 
+    def safety_record(self) -> dict[str, Any]:
+        with self.lock:
+            return self.harness.sim.safety.record.summary()
+
     # ---- the stepping thread ----------------------------------------------------------------------
     def _run(self) -> None:
         while not self._stop.is_set():

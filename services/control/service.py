@@ -21,7 +21,8 @@ from shared.runtime.bus import Bus, BusError, Latest
 from shared.contract.registry import CRITICAL_SERVICES
 from shared.runtime.health import HealthMonitor
 from shared.contract.messages import (Heatmap, HumanKeypoints, ModeRequest, ObjectDetection, ObjectTruth, PlacementRequest,
-                            PlannerStatus, ResetRequest, RobotState, StopRequest, Trajectory, TrialEvent)
+                            PlannerStatus, ResetRequest, RobotState, StatusRequest, StopRequest, Trajectory,
+                            TrialEvent)
 from shared.runtime.service import Service
 
 
@@ -63,6 +64,10 @@ class ZenohWorkcell:
 
     def robot_state(self) -> RobotState | None:
         return self.state.get()
+
+    def safety_record(self) -> dict[str, Any]:
+        """robot_sim's safety record of the running placement (its status reply's)."""
+        return dict(self._request(self.bus.keys.sim_state, StatusRequest(t=self._now()))["safety"]["record"])
 
 
 class ControlService(Service):

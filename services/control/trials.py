@@ -120,6 +120,7 @@ class Workcell(Protocol):
                         placement_id: int) -> dict[str, Any]: ...
     def stop(self, reason: str) -> None: ...
     def robot_state(self) -> RobotState | None: ...
+    def safety_record(self) -> dict[str, Any]: ...
 
 
 class TrialFailed(Exception):
@@ -289,12 +290,22 @@ class TrialRunner:
                 failure = f"robot_sim restarted: sim time went back from {started:.3f} to {now:.3f} s"
             elif now is not None and now - started > self.placement_timeout_s:
                 failure = timeout_reason(plog, idx, self.placement_timeout_s)
+                self._whole_safety_record(plog)
             elif time.monotonic() > wall_deadline:
                 failure = f"placement {idx} did not finish in time (wall clock)"
         if failure is not None:
             self._store(trial_id, idx, slot, plog, "failed", failure)
             raise TrialFailed(failure)
         self._store(trial_id, idx, slot, plog, "done", None)
+
+    def _whole_safety_record(self, plog: PlacementLog) -> None:
+        """The simulator's safety record of a placement that timed out, as it is now: the events carry
+        it only up to the last one of them (often the person's placement_done, before the arm's
+        approach). Left as the events had it when the simulator does not answer."""
+        try:
+            plog.safety = {**plog.safety, **self.workcell.safety_record()}
+        except TrialFailed as exc:
+            log.warning("timed-out placement: no safety record from the simulator (%s)", exc)
 
     def _store(self, trial_id: int, idx: int, slot: tuple[int, int], plog: PlacementLog, status: str,
                reason: str | None) -> None:

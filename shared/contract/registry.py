@@ -159,7 +159,7 @@ STREAMS: tuple[Stream, ...] = (
     Stream("sim_placement", "sim/cmd/placement", m.PlacementRequest, "robot_sim", "request", "",
            "the simulated person places a cube; the reply holds the plan summary", {"control": "each placement"}),
     Stream("sim_state", "sim/cmd/state", m.StatusRequest, "robot_sim", "request", "",
-           "the simulator's state", {"any": "tools and benchmarks"}),
+           "the simulator's state", {"control": "a timed-out placement's safety record", "any": "tools and benchmarks"}),
     Stream("sim_stop", "sim/cmd/stop", m.StopRequest, "robot_sim", "request", "",
            "decelerate the arm to rest now", {"control": "abort, a lost service"}),
     Stream("planner_mode", "planner/cmd/mode", m.ModeRequest, "planner", "request", "",

@@ -47,6 +47,9 @@ class GatedWorkcell:
     def robot_state(self):
         return None
 
+    def safety_record(self):
+        return {}
+
 
 @pytest.fixture
 def workcell():

@@ -35,6 +35,7 @@ class NoRobot:
     def start_placement(self, *args, **kwargs): ...
     def stop(self, reason: str) -> None: ...
     def robot_state(self): return None
+    def safety_record(self): return {}
 
 
 def no_workers(config, out_dir, *, store, study_id, **kwargs) -> None:
