@@ -60,14 +60,20 @@ def main(argv: list[str] | None = None) -> int:
     time_model_steps(model, xs[:200], starts)  # warm-up
     gru = time_model_steps(model, xs, starts)
 
-    full = []
-    for k in range(len(f)):
-        if k in starts:
-            pred = IntentPredictor(Settings(), ckpt)
-        msg = Features(t=float(ds.t[k]), f=f[k], valid=valid[k])
-        t1 = time.perf_counter()
-        pred.step(msg)
-        full.append(time.perf_counter() - t1)
+    def end_to_end(settings: Settings) -> list[float]:
+        out = []
+        for k in range(len(f)):
+            if k in starts:
+                pred = IntentPredictor(settings, ckpt)
+            msg = Features(t=float(ds.t[k]), f=f[k], valid=valid[k])
+            t1 = time.perf_counter()
+            pred.step(msg)
+            out.append(time.perf_counter() - t1)
+        return out
+
+    full = end_to_end(Settings())
+    # the planner's posterior trigger needs the per-cell posterior (an NNLS per map), measured beside it
+    with_posterior = end_to_end(Settings(intent={"posterior": True}))
 
     tf = CausalTransformer(input_size=ckpt.normalizer.input_size, n=ckpt.shape[0], m=ckpt.shape[1],
                            hidden=ckpt.model_kwargs["hidden"]).eval()
@@ -76,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     results: dict = {"checkpoint": str(DEFAULT_CHECKPOINT), "torch_threads": 1, "floor_p50_ms": 1.0}
     for name, samples in (("GRU model.step (shipped)", gru), ("IntentPredictor.step (shipped, end to end)", full),
+                          ("IntentPredictor.step with intent.posterior", with_posterior),
                           ("causal transformer step (ablation)", tf_times)):
         p = percentiles(samples, 1e3)
         results[name] = p

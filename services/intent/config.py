@@ -18,3 +18,6 @@ class IntentConfig(BaseModel):
                                               "way: p_bar and p_hat are 0")
     rest_gate_s: float = Field(0.5, gt=0, description="the rest gate's window")
     rest_gate_radius_m: float = Field(0.07, gt=0, description="the rest gate's radius (as rest_radius_m, tighter)")
+    posterior: bool = Field(False, description="publish the per-cell posterior's mass within the planner's "
+                                               "tolerance of the argmax (Heatmap.p_within; an NNLS per map, "
+                                               "about 0.1 ms): the planner's posterior trigger needs it")

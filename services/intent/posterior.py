@@ -10,7 +10,8 @@ then the posterior mass inside the tolerance box around it (`CellPosterior.withi
 Unlike the share of the map's own mass in the box (the Gaussian label spreads even a certain map
 over neighbouring cells), this is a probability: on the validation sessions the frames' box mass
 matches how often the argmax was within tolerance (docs/intent-evaluation.md, "posterior rule").
-No zenoh; it costs a small NNLS per map (scipy), so the evaluation computes it, not the service.
+No zenoh; it costs a small NNLS per map (scipy): the service computes it only with ``intent.posterior``
+on (`Heatmap.p_within`, for the planner's posterior trigger); the evaluation always does.
 """
 from __future__ import annotations
 

@@ -42,6 +42,7 @@ import torch
 from services.intent.checkpoint import Checkpoint, find_checkpoint
 from services.intent.inputs import ModelFrames
 from services.intent.labels import WeightedPrediction
+from services.intent.posterior import CellPosterior
 from shared.contract.features import FEATURE_INDEX
 from shared.runtime.config import Settings
 from shared.contract.messages import Features, Heatmap
@@ -91,6 +92,11 @@ class IntentPredictor:
         self._palm_index = [FEATURE_INDEX[f"palm.{axis}"] for axis in "xyz"]
         self.skipped = 0
         self._warned: set[str] = set()
+        self.posterior = None
+        if settings.intent.posterior:
+            label = checkpoint.label or {}
+            self.posterior = CellPosterior(*checkpoint.shape, label.get("s_x", 1.0), label.get("s_y", 1.0))
+            self.tolerance = (settings.planner.tol_x_cells, settings.planner.tol_y_cells)
 
     def reset(self) -> None:
         self.state = None
@@ -158,5 +164,9 @@ class IntentPredictor:
         if gate:
             self.gated += 1
             p_bar, p_hat = np.zeros_like(p_bar), 0.0
+        p_within = None
+        if self.posterior is not None:
+            mass = self.posterior.within(self.posterior(p_bar)[0], (int(cell[0]), int(cell[1])), self.tolerance)
+            p_within = float(np.clip(mass, 0.0, 1.0))
         return Heatmap(t=msg.t, p=p, p_bar=p_bar.astype(np.float32), p_hat=float(np.clip(p_hat, 0.0, 1.0)),
-                       cell=[cell[0], cell[1]], episode=self.episode)
+                       cell=[cell[0], cell[1]], episode=self.episode, p_within=p_within)

@@ -69,9 +69,23 @@ class Predictive:
     def __init__(self, state: PolicyState, cfg: PlannerConfig, goals: GoalCache, commit: Committer) -> None:
         self.s, self.cfg, self.goals, self.commit = state, cfg, goals, commit
 
+    def confident(self, msg: Heatmap) -> bool:
+        """Whether a heatmap may move the arm: p_hat > gamma (the paper's rule), and with the posterior
+        trigger its posterior's mass within tolerance of the cell at least ``posterior_target`` (a map
+        without it is not: intent.posterior is off)."""
+        if msg.p_hat <= self.cfg.gamma:
+            return False
+        if self.cfg.trigger == "paper":
+            return True
+        if msg.p_within is None:
+            self.s.count("heatmap_without_posterior")
+            return False
+        return msg.p_within >= self.cfg.posterior_target
+
     def on_heatmap(self, msg: Heatmap) -> Decision | None:
         s, cfg = self.s, self.cfg
-        if msg.p_hat > cfg.gamma:
+        confident = self.confident(msg)
+        if confident:
             s.last_confident_t = msg.t
         if s.halted:
             return None
@@ -86,7 +100,7 @@ class Predictive:
             return None
         if s.active is not None and s.active.kind != "predictive":
             return None
-        if msg.p_hat <= cfg.gamma:
+        if not confident:
             s.candidate = (None, 0)
             return None
         if msg.t - s.dropped_t < cfg.retry_s:

@@ -12,6 +12,12 @@ class PlannerConfig(BaseModel):
     gamma: float = Field(0.3, ge=0, le=1, description="execution limit on p_hat for predictive actions")
     tol_x_cells: int = Field(1, ge=0)
     tol_y_cells: int = Field(2, ge=0)
+    trigger: Literal["paper", "posterior"] = Field(
+        "paper", description="paper: a predictive action once p_hat > gamma; posterior: and the per-cell "
+                             "posterior puts posterior_target of its mass within tolerance of the cell "
+                             "(Heatmap.p_within; needs intent.posterior)")
+    posterior_target: float = Field(0.9, gt=0, le=1, description="the posterior trigger's probability that "
+                                                                 "the cell is within tolerance")
     # motions (services/planner/README.md)
     traverse_height: float = Field(0.20, gt=0.05, le=0.6, description="TCP height above the table for traversals")
     # the traversal pose stops short of its cell, towards the robot, so that neither the gripper nor

@@ -12,6 +12,7 @@ threads (runtime.py).
 """
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -31,6 +32,8 @@ from shared.workcell.overhead import overhead_camera_pos
 from services.planner.state import PolicyState
 from shared.contract.messages import Heatmap, HumanKeypoints, ObjectDetection, RobotState, TrialEvent
 from shared.runtime.config import Settings
+
+log = logging.getLogger("handover.planner.manager")
 
 #: sim seconds a detection may be older than the newest robot state before it counts as one that
 #: waited (a frozen or starved planner catching up): it is then planned from the newest measured time,
@@ -57,6 +60,9 @@ class ActionManager:
         self.lock = threading.RLock()
         self.state = PolicyState(mode=self.cfg.mode, person=PersonModel(self.cfg.keypoint_hold_s))
         self.reconciler = Reconciler(self.state, self.cfg)
+        if self.cfg.trigger == "posterior" and not settings.intent.posterior:
+            log.warning("planner.trigger is posterior but intent.posterior is off: heatmaps carry no "
+                        "posterior, so no predictive action will run")
         self.guard = SeparationGuard(self.state, self.grid.table_z, self.goals.yaw, overhead_camera_pos(self.grid))
         self.commit = Committer(self.state, settings, self.motion, clock, self.lock, self.guard)
         self.predictive = Predictive(self.state, self.cfg, self.goals, self.commit)

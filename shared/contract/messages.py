@@ -193,6 +193,10 @@ class Heatmap(Message):
     #: None: a source that does not count them); the planner's re-arming after a handled cube keys on it
     #: (services/planner/algorithms.py)
     episode: int | None = None
+    #: the per-cell posterior behind p_bar (services/intent/posterior.py): its mass within the planner's
+    #: tolerance of ``cell``, the probability that ``cell`` is within tolerance of the true one
+    #: (``intent.posterior``; None: not computed); the planner's posterior trigger reads it
+    p_within: Unit | None = None
 
     def check(self) -> None:
         n, m = self.p.shape

@@ -36,6 +36,8 @@ ABLATIONS: dict[str, dict[str, dict[str, Any]]] = {
     "features": {"both cues": {"features": "core"}, "gesture-only": {"features": "gesture"},
                  "gaze-only": {"features": "gaze"}},
     "stages": {st: {"stages": st} for st in STAGES},
+    # the paper's trigger (p_hat > gamma) against the per-cell posterior's probability of the cell
+    "trigger": {rule: {"trigger": rule} for rule in ("paper", "posterior")},
 }
 
 

@@ -19,7 +19,7 @@ from typing import Any, Sequence
 from pydantic import ValidationError
 
 OPTIONS = ("participants", "trials", "slots", "perception", "features", "gamma", "h", "eps", "planner", "stages",
-           "seed", "participant_seed_base", "safety", "v_h", "v_h_mode", "v_h_floor")
+           "trigger", "seed", "participant_seed_base", "safety", "v_h", "v_h_mode", "v_h_floor")
 
 
 def _grid(text: str) -> tuple[int, int]:
@@ -38,9 +38,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     for name in OPTIONS:
         f, flag = fields[name], "--" + name.replace("_", "-")
         help_ = f"{f.description} (default {'the settings' if f.default is None else f.default})"
-        if name in ("perception", "features", "planner", "safety", "v_h_mode"):
+        if name in ("perception", "features", "planner", "safety", "v_h_mode", "trigger"):
             choices = f.annotation.__args__
-            choices = choices[0].__args__ if name == "v_h_mode" else choices  # Literal[...] | None
+            choices = choices[0].__args__ if name in ("v_h_mode", "trigger") else choices  # Literal[...] | None
             parser.add_argument(flag, choices=choices, default=None, help=help_)
         elif name == "stages":
             parser.add_argument(flag, choices=STAGES, default=None, help=help_)

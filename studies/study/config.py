@@ -61,6 +61,9 @@ class StudyConfig(BaseModel):
     stages: Literal[STAGES] | None = Field(
         None, description="the definitive action's motions: sequential (the paper's, each to rest) or blended "
                           "(planner.blend_stages: through the stage goals without stopping)")
+    trigger: Literal["paper", "posterior"] | None = Field(
+        None, description="planner.trigger: the paper's p_hat > gamma, or with the per-cell posterior's "
+                          "probability of the cell within tolerance (intent.posterior on)")
     safety: Literal["off", "ssm"] = Field("off", description="robot_sim's speed and separation monitoring "
                                           "(sim.safety.mode): off records only, ssm slows and stops the arm")
     v_h: float | None = Field(None, ge=0, le=3, allow_inf_nan=False,
@@ -110,6 +113,9 @@ def settings_overrides(config: StudyConfig, base: dict[str, Any] | None = None) 
         section("planner")["gamma"] = config.gamma
     if config.stages is not None:
         section("planner")["blend_stages"] = config.stages == "blended"
+    if config.trigger is not None:
+        section("planner")["trigger"] = config.trigger
+        section("intent")["posterior"] = config.trigger == "posterior" or section("intent").get("posterior", False)
     if config.h is not None:
         section("intent")["history"] = config.h
     if config.eps is not None:

@@ -193,6 +193,18 @@ def breakdown_table(rows: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _trigger(trigger: dict | None) -> str:
+    """The run's predictive trigger in words (planner.trigger)."""
+    if not trigger:
+        return "not recorded"
+    rule = f"p_hat > {trigger['gamma']}"
+    if trigger["rule"] == "posterior":
+        rule += f" and a posterior of at least {trigger['posterior_target']} within tolerance (`posterior`)"
+    else:
+        rule += " (`paper`)"
+    return rule
+
+
 def write_report(rows: list[dict[str, Any]], a: dict[str, Any], config: dict[str, Any], out_dir: Path,
                  meta: dict[str, Any]) -> Path:
     """Figures and report.md in ``out_dir``; returns the Markdown's path."""
@@ -215,7 +227,8 @@ def write_report(rows: list[dict[str, Any]], a: dict[str, Any], config: dict[str
         f"intent checkpoint `{meta.get('checkpoint')}` (sha256 {str(meta.get('checkpoint_sha256'))[:12]}); compute charged to sim time as fixed latencies "
         f"(intent {meta.get('intent_charge_s')} s per heatmap, perception {meta.get('perception_charge_s')} s per "
         f"frame, planner {meta.get('planner_charge_s')} s per trajectory); speed preset "
-        f"`{meta.get('motion_preset', 'not recorded')}` (shared/workcell/arm.py PRESETS).", "",
+        f"`{meta.get('motion_preset', 'not recorded')}` (shared/workcell/arm.py PRESETS); predictive trigger "
+        f"{_trigger(meta.get('trigger'))}.", "",
         "## Headline", "", *headline_table(a), "",
         "## Goals (issue 13; goals, not floors)", "",
         "| goal | target | reached | met |", "|---|---|---|---|",

@@ -149,6 +149,8 @@ def run_study(config: StudyConfig, out_dir: Path | str, *, store: Store | None =
                 "intent_charge_s": INTENT_CHARGE_S, "perception_charge_s": PERCEPTION_CHARGE_S,
                 "planner_charge_s": settings.planner.start_latency_s,
                 "motion_preset": settings.motion.preset,
+                "trigger": {"rule": settings.planner.trigger, "gamma": settings.planner.gamma,
+                            "posterior_target": settings.planner.posterior_target},
                 "stages": "blended" if settings.planner.blend_stages else "sequential",
                 "grasp_close_s": grasp_gripper(settings.planner).close_s,
                 "close_lead_s": grasp_gripper(settings.planner).lead_s,

@@ -159,3 +159,23 @@ def test_a_checkpoint_with_reach_cues_takes_perceptions_frames_and_appends_the_c
     with torch.inference_mode():
         whole = ckpt.build()(torch.from_numpy(ckpt.normalizer.transform(f, valid))[None])[0][0].numpy()
     np.testing.assert_allclose(np.stack([h.p for h in out]), whole, atol=1e-5)
+
+
+def test_with_intent_posterior_each_heatmap_carries_the_posteriors_mass_within_the_planners_tolerance(small_checkpoint):
+    """`Heatmap.p_within` is the per-cell posterior behind p_bar (services/intent/posterior.py) summed
+    over the planner's tolerance box around the argmax; None unless intent.posterior is on."""
+    from services.intent.posterior import CellPosterior
+
+    ckpt, _, ds = small_checkpoint
+    settings = Settings(intent={"posterior": True}, planner={"tol_x_cells": 1, "tol_y_cells": 2})
+    on = [IntentPredictor(settings, ckpt).step(msg) for msg in frames(ds, 0)]
+    off = [IntentPredictor(Settings(), ckpt).step(msg) for msg in frames(ds, 0)]
+    assert all(h.p_within is None for h in off)
+    label = ckpt.label or {}
+    posterior = CellPosterior(*ckpt.shape, label.get("s_x", 1.0), label.get("s_y", 1.0))
+    for h in on[::10]:
+        expected = posterior.within(posterior(h.p_bar)[0], tuple(h.cell), (1, 2))
+        assert h.p_within == pytest.approx(min(expected, 1.0), abs=1e-6)
+    within = np.array([h.p_within for h in on])
+    assert within.min() >= 0.0 and within.max() <= 1.0 and within.max() > within.min()  # it follows the map
+    Heatmap.decode(on[-1].encode())  # valid on the wire

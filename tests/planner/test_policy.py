@@ -501,3 +501,23 @@ def test_a_preemption_the_planned_path_cannot_brake_along_takes_ruckigs_way_from
     np.testing.assert_allclose(defi.dq[0], v_then, atol=1e-9)  # continuous velocity at the switch
     validate(defi, float(defi.times[0]), q_then)  # within the preset, as robot_sim checks it
     assert defi.stage.startswith("pregrasp")
+
+
+def test_with_the_posterior_trigger_a_confident_map_moves_the_arm_only_when_its_posterior_is_sure_of_the_cell(goals):
+    """planner.trigger = posterior: p_hat > gamma is not enough; the posterior's mass within tolerance
+    of the cell (Heatmap.p_within) must reach posterior_target. A map without it (intent.posterior
+    off) never moves the arm, and is counted. The paper's rule moves on p_hat alone."""
+    def hm(t, p_within):
+        msg = heatmap(t, (2, 4), 0.6)
+        msg.p_within = p_within
+        return msg
+
+    m, _ = make_manager(goals, trigger="posterior", posterior_target=0.9)
+    assert trajectories(m.on_heatmap(hm(1.0, 0.7))) == []  # p_hat 0.6 > gamma, but only 70 % sure
+    assert trajectories(m.on_heatmap(hm(1.1, None))) == []
+    assert m.counters.get("heatmap_without_posterior") == 1
+    (pred,) = trajectories(m.on_heatmap(hm(1.2, 0.93)))
+    assert pred.kind == "predictive" and pred.goal_cell == [2, 4]
+    paper, _ = make_manager(goals)
+    (pred,) = trajectories(paper.on_heatmap(hm(1.0, 0.7)))
+    assert pred.kind == "predictive"

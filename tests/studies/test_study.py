@@ -199,6 +199,19 @@ def test_the_stages_option_switches_the_planners_blending_and_is_an_ablation():
         {"sequential": "sequential", "blended": "blended"}
 
 
+def test_the_trigger_option_switches_the_planners_rule_turns_on_intents_posterior_and_is_an_ablation():
+    from studies.study.ablation import variants
+    from studies.study.config import settings_overrides
+
+    posterior = Settings(**settings_overrides(StudyConfig(trigger="posterior")))
+    assert posterior.planner.trigger == "posterior" and posterior.intent.posterior is True
+    paper = Settings(**settings_overrides(StudyConfig(trigger="paper")))
+    assert paper.planner.trigger == "paper" and paper.intent.posterior is False
+    assert Settings(**settings_overrides(StudyConfig())).planner.trigger == "paper"  # the default
+    assert {k: v.trigger for k, v in variants("trigger", StudyConfig()).items()} == \
+        {"paper": "paper", "posterior": "posterior"}
+
+
 def test_a_single_cue_study_runs_the_shipped_model_trained_on_that_cue_alone():
     from services.intent.checkpoint import Checkpoint
     from studies.intent.train import feature_columns
