@@ -257,16 +257,17 @@ NOTES = """## How to read it
   people (92 -> 89 %), a first trigger 0.01 to 0.07 of the reach later, and more rest frames above
   gamma (at most 0.78 %, in the lap; none of the 30 s rests). On the other generator's people its
   triggers are right far more often (docs/intent-foreign.md).
-- Which rule the planner uses: the paper's (`planner.gamma` on `Heatmap.p_hat`). At the planner's
+- Which rule the planner uses: the paper's by default (`planner.gamma` on `Heatmap.p_hat`). At the planner's
   gamma the posterior rule has at least 90 % of its first triggers within tolerance on every family
   here, where the paper's has not (rests in the lap, left-handed), for a median first trigger about
   0.05 to 0.09 of the reach later. Its trigger is set by the target of 90 %, not by gamma (its curve
   hardly moves for gamma below 0.3) nor by a threshold fitted to any set, and the calibration table
   shows the target means what it says on the validation sessions (slightly optimistic above 0.9).
-  It is not the planner's yet: that needs the posterior's mass in the `Heatmap` message and the
-  planner's gate reading it (the contract and services/planner); the NNLS costs about 0.1 ms per
-  map (p50). None of the three rules is earlier than the paper's for the same share of right
-  triggers.
+  The planner can use it (`planner.trigger = posterior`, with `intent.posterior` on: intent
+  publishes the mass as `Heatmap.p_within`; `handover study --trigger posterior`, `--ablation
+  trigger`); the paper's rule stays the default. The NNLS costs about 0.1 ms per map (p50,
+  `python -m bench.intent`). None of the three rules is earlier than the paper's for the same share
+  of right triggers.
 - Why no rule meets the first trigger by half the reach with 90 % right: on the validation sessions
   every rule here, and the paper's with 1, 3, 5 or 10 maps in p_bar instead of 10 (measured on the
   same model outputs), lies on one curve, about 80 % right at a median of 0.5 of the reach and 90 %
