@@ -265,7 +265,8 @@ NOTES = """## How to read it
   shows the target means what it says on the validation sessions (slightly optimistic above 0.9).
   The planner can use it (`planner.trigger = posterior`, with `intent.posterior` on: intent
   publishes the mass as `Heatmap.p_within`; `handover study --trigger posterior`, `--ablation
-  trigger`); the paper's rule stays the default. The NNLS costs about 0.1 ms per map (p50,
+  trigger`); the paper's rule stays the default: in the case study it left ready 0.13 s later for
+  the same start-to-grab gain (docs/study-results/ablations.md). The NNLS costs about 0.1 ms per map (p50,
   `python -m bench.intent`). None of the three rules is earlier than the paper's for the same share
   of right triggers.
 - Why no rule meets the first trigger by half the reach with 90 % right: on the validation sessions
