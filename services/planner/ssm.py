@@ -126,15 +126,15 @@ class SeparationGuard:
               cost: Callable[[np.ndarray], float] | None = None, up_steps: int = HOVER_UP_STEPS,
               view: np.ndarray | None = None) -> np.ndarray | None:
         """The waiting pose for the reference poses ``refs`` (top-down; one pose, or several best
-        first) at sim time t: a reference itself when it keeps the needed separation +
-        `HOVER_BUFFER_M` from the person and their hand placed at ``at``, else the nearest such pose
-        (the TCP towards the robot and up to ``up_steps`` steps, at least `MIN_REACH_M` from its base)
-        valid in ``world``; the farthest from the person found when none keeps it (the first reference
-        when none is valid); None with no layer acting.
+        first) at sim time t that keeps the needed separation + `HOVER_BUFFER_M` from the person and
+        their hand placed at ``at``: a reference or one of its shifts (the TCP towards the robot and up
+        to ``up_steps`` steps, at least `MIN_REACH_M` from its base), valid in ``world``; the farthest
+        from the person found when none keeps it (the first reference when none is valid); None with
+        no layer acting.
 
         Without ``cost`` the first reference that keeps it is taken, else the nearest shift of the
         first (rather back than up). With ``cost`` (q -> seconds: the way to the pre-grasp through
-        the pose) the cheapest of all the poses that keep it: a shift upwards leaves the arm's joints
+        the pose) the cheapest of the references and shifts that keep it: a shift upwards leaves the arm's joints
         nearer where they were, one towards the robot turns the shoulder (measured at [2, 2]: 0.2 m
         back made the pre-grasp stage 1.0 s instead of 0.6 s). ``view``: a point (the cell a
         predictive pose waits for) the overhead camera must keep seeing: a shift whose spheres come
