@@ -20,7 +20,8 @@ json_like = st.dictionaries(st.text(max_size=6), st.one_of(st.integers(-9, 9), s
 
 #: fields whose valid values are constrained beyond their type
 SPECIAL = {
-    "gripper": unit, "p_hat": unit, "cell": st.lists(st.integers(0, 4), min_size=2, max_size=2),
+    "gripper": unit, "p_hat": unit, "p_within": st.one_of(st.none(), unit),
+    "cell": st.lists(st.integers(0, 4), min_size=2, max_size=2),
     "goal_cell": st.one_of(st.none(), st.lists(st.integers(0, 4), min_size=2, max_size=2)),
     "t": st.floats(0.0, 1e6), "wall": st.floats(0.0, 2e9),
 }
@@ -180,6 +181,7 @@ _HEATMAP = dict(t=0.0, p=np.zeros((5, 10), np.float32), p_bar=np.zeros((5, 10), 
     (msgs.Clock, {"t": 0.0}, {"rate": float("inf")}, "not finite"),
     (msgs.Clock, {"t": 0.0}, {"mode": "fast"}, "not one of"),
     (msgs.Heatmap, _HEATMAP, {"p_hat": -0.1}, "negative"),
+    (msgs.Heatmap, _HEATMAP, {"p_within": 1.5}, "<= 1"),
     (msgs.Heatmap, _HEATMAP, {"cell": [-1, 0]}, r"cell\[0\] is negative"),
     (msgs.Heatmap, _HEATMAP, {"cell": [1, 2, 3]}, "length"),
     (msgs.Heatmap, _HEATMAP, {"p": np.full((5, 10), 2.0, np.float32)}, "outside"),
