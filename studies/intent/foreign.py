@@ -343,9 +343,11 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     settings = settings_from_args(args)
-    # the shipped model with and without the rest gate, and the core-trained one of the held-out report
-    variants = {"the shipped model, with the rest gate (intent.rest_gate, the default)": {"rest_gate": True},
-                "the shipped model, without the rest gate": {"rest_gate": False},
+    # the shipped model (or the one given: --set intent.checkpoint=...) with and without the rest gate, and
+    # the core-trained one of the held-out report
+    model = "the shipped model" if settings.intent.checkpoint is None else f"the model `{settings.intent.checkpoint}`"
+    variants = {f"{model}, with the rest gate (intent.rest_gate, the default)": {"rest_gate": True},
+                f"{model}, without the rest gate": {"rest_gate": False},
                 "the core-trained model of the held-out report (checkpoints/core_5x10.pt), with the rest gate":
                     {"rest_gate": True, "checkpoint": CORE_CHECKPOINT}} if args.doc else {"": {}}
     runs, everything = {}, {}
