@@ -23,7 +23,8 @@ straight to the goal, jerk-limited; its own path, which nothing here checks for 
 cost, how often it finds one (toppra's "timed from rest" count is how often toppra does not), its
 duration against toppra's where both do, its worst share of the preset, and how often its path
 passes the planners' acceptance check in the scene (beside the seed path toppra timed). Whole actions: the planning wall
-time of a predictive, a definitive (with its motions timed) and a return action.
+time of a predictive, a definitive (with its motions timed) and a return action, and of a definitive
+action with the hand still over the cube (a hover first), without and with SSM acting (its waiting-pose search).
 
 Run: ``.venv/bin/python -m bench.planner [--queries 100] [--seed 0]``; writes bench/results/planner.json.
 """
@@ -155,7 +156,7 @@ def action_timings(seed: int, n: int = 30) -> dict:
     (the planner core alone on the lockstep harness, fed scripted messages)."""
     from shared.workcell import arm
     from shared.runtime.config import Settings
-    from shared.contract.messages import Heatmap, ObjectDetection, RobotState
+    from shared.contract.messages import Heatmap, HumanKeypoints, ObjectDetection, RobotState
     from studies.lockstep import Lockstep, planner_core
 
     settings = Settings(planner={"ompl_process": False})
@@ -183,10 +184,32 @@ def action_timings(seed: int, n: int = 30) -> dict:
         defi.append(o.planning_wall_s)
         (o,) = h2.planner.tick(o.trajectory.times[-1] + 0.01)
         ret.append(o.planning_wall_s)
+    # the hand still over the cube: the definitive action waits at a hover; with a safety layer acting
+    # (the robot state carries S_p at rest) the planner searches the waiting poses that keep it (ssm.py);
+    # timed around the whole call (planning_wall_s is the motion planning alone)
+    hover = {"off": [], "ssm": []}
+    for k in range(n):
+        cell = [int(rng.integers(settings.grid.n)), int(rng.integers(settings.grid.m))]
+        x, y = settings.grid.cell_center(*cell)
+        palm = np.array([x, y, settings.grid.table_z + 0.055])
+        hand = HumanKeypoints(t=1.0, palm=palm, elbow=palm + [0.22, -0.06, 0.05], shoulder=palm + [0.4, -0.15, 0.3],
+                              head_pos=np.array([1.15, 0.0, 0.55]), head_normal=np.array([-1.0, 0.0, 0.0]),
+                              valid=np.ones(5, bool))
+        for mode, extra in (("off", {}), ("ssm", {"safety_rate": 1.0, "safety_rest_m": 0.21, "safety_resume_m": 0.05})):
+            h = planner_only()
+            h.publish(RobotState(t=1.0, q=arm.READY_Q, dq=np.zeros(7), **extra))
+            h.publish(hand)
+            t0 = time.perf_counter()  # the whole decision: the waiting-pose search comes before the planning
+            (o,) = h.publish(ObjectDetection(t=1.05, detected=True, event="detected",
+                                             pos=np.array([x, y, 0.0127]), cell=cell))
+            hover[mode].append(time.perf_counter() - t0)
+            assert o.trajectory is not None and o.trajectory.stage == "hover", o.status.note
     ms = lambda v, q: float(np.percentile(np.array(v) * 1e3, q))  # noqa: E731
     return {"n": n, "predictive_ms_p50": ms(pred, 50), "predictive_ms_p99": ms(pred, 99),
             "definitive_ms_p50": ms(defi, 50), "definitive_ms_p99": ms(defi, 99),
-            "return_ms_p50": ms(ret, 50), "return_ms_p99": ms(ret, 99)}
+            "return_ms_p50": ms(ret, 50), "return_ms_p99": ms(ret, 99),
+            "hover_ms_p50": ms(hover["off"], 50), "hover_ms_p99": ms(hover["off"], 99),
+            "hover_ssm_ms_p50": ms(hover["ssm"], 50), "hover_ssm_ms_p99": ms(hover["ssm"], 99)}
 
 
 def main(argv=None) -> dict:
@@ -263,7 +286,9 @@ def main(argv=None) -> dict:
     a = out["actions"]
     print(f"whole actions (ActionManager, no person): predictive p50 {a['predictive_ms_p50']:.1f} ms, "
           f"definitive (no person: pre-grasp, grasp, lift + close) p50 {a['definitive_ms_p50']:.1f} ms / p99 {a['definitive_ms_p99']:.1f} ms, "
-          f"return (2 motions + drop) p50 {a['return_ms_p50']:.1f} ms")
+          f"return (2 motions + drop) p50 {a['return_ms_p50']:.1f} ms; definitive with the hand over the cube "
+          f"(a hover) p50 {a['hover_ms_p50']:.1f} ms / p99 {a['hover_ms_p99']:.1f} ms, the same with SSM acting "
+          f"(the waiting-pose search, ssm.py) p50 {a['hover_ssm_ms_p50']:.1f} ms / p99 {a['hover_ssm_ms_p99']:.1f} ms")
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "planner.json").write_text(json.dumps(out, indent=1, default=lambda x: x if not isinstance(x, tuple) else list(x)))
     return out
