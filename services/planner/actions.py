@@ -76,3 +76,4 @@ class Decision:
     gen: int
     note: str = ""
     safety: bool = False  # a replan because the person moved into the path: hold if it fails
+    decided_wall_s: float = 0.0  # wall time spent deciding it (goal and waiting-pose searches), before planning

@@ -107,7 +107,7 @@ class Committer:
             clear = self.guard.check(d.t_in, resume=False)
         wall0 = self.clock()
         plan = self._plan(d.stages, q_start, v_start, gripper, world_full, world_free, d.safety, clear)
-        wall = self.clock() - wall0
+        wall = self.clock() - wall0 + d.decided_wall_s
         with self.lock:
             return self._commit(d, plan, t_start, q_start, v_start, wall)
 

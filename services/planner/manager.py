@@ -3,7 +3,8 @@ without Zenoh - the one action manager both algorithms share.
 
 Its step functions take messages and return `Output`s (a trajectory to publish, the status
 explaining it, and the sim time at which the output may take effect); an injectable wall clock
-measures planning time so lockstep studies can charge it to sim time (``planner.latency_charge``).
+measures planning time - the decision (its goal and waiting-pose searches) and the motion planning -
+so lockstep studies can charge it to sim time (``planner.latency_charge``).
 Each step follows the simulator first (reconcile.py), then decides under the lock - `on_heatmap`
 Algorithm 1, `on_detection` Algorithm 2 (algorithms.py), `tick` the rest of the sequence
 (sequencing.py) - and plans the decision outside it (commit.py). Reactive mode ignores heatmaps and
@@ -142,19 +143,23 @@ class ActionManager:
             self.state.latest_episode = msg.episode  # in either mode: a definitive action records it
             if self.state.mode != "preemptive":
                 return []
+            wall0 = self.clock()
             pre = self.reconciler.step(msg.t)
             d = self.predictive.on_heatmap(msg)
             if d is None:
                 return pre
+            d.decided_wall_s = self.clock() - wall0
         return pre + self.commit.execute(d)
 
     def on_detection(self, msg: ObjectDetection) -> list[Output]:
         """Algorithm 2."""
         with self.lock:
+            wall0 = self.clock()
             pre = self.reconciler.step(msg.t)
             if not self.definitive.new_object(msg):
                 return pre
             d = self.definitive.decision(self.state.robot.t if self._waited(msg.t) else msg.t)
+            d.decided_wall_s = self.clock() - wall0
         return pre + self.commit.execute(d)
 
     def _waited(self, t: float) -> bool:
@@ -177,10 +182,12 @@ class ActionManager:
     def tick(self, t: float) -> list[Output]:
         """Advance the action sequence at sim time t (return after pick, retries of blocked stages)."""
         with self.lock:
+            wall0 = self.clock()
             outs = self.reconciler.step(t)
             d = self.sequencer.next(t, outs)
             if d is None:
                 return outs
+            d.decided_wall_s = self.clock() - wall0
         return outs + self.commit.execute(d)
 
     def keepalive(self, t: float) -> list[Output]:

@@ -346,8 +346,10 @@ def test_the_arm_holds_when_the_person_blocks_the_goal_and_resumes_when_they_lea
 
 
 def test_lockstep_charges_the_measured_planning_time_when_asked(goals):
+    """The measured time is the decision's (its goal search) and the motion planning's together."""
     settings = Settings(planner={"ompl_process": False, "latency_charge": "wall", "start_latency_s": 0.1})
-    wall = iter([10.0, 10.35])  # the injected clock: this plan "took" 0.35 s
+    # the injected clock: deciding "took" 0.05 s (10.0 -> 10.05), planning 0.30 s (10.1 -> 10.4)
+    wall = iter([10.0, 10.05, 10.1, 10.4])
     m = ActionManager(settings, MotionPlanner(settings.planner, InProcessOmpl()), goals, clock=lambda: next(wall))
     m.on_robot_state(RobotState(t=0.0, q=arm.READY_Q, dq=np.zeros(7)))
     (out,) = m.on_heatmap(heatmap(2.0, (1, 1), 0.7))

@@ -212,11 +212,12 @@ def test_a_plan_in_flight_when_the_sim_resets_is_discarded(goals):
 
     settings = Settings(planner={"ompl_process": False})
     reset = TrialEvent(t=1.05, event="sim_reset", source="robot_sim")
-    calls = []
+    calls, sent = [], []
 
     def clock():  # the reset arrives while the planner plans (the clock is read around planning)
         calls.append(1)
-        if len(calls) == 1:
+        if m.busy is not None and not sent:
+            sent.append(reset)
             m.on_trial_event(reset)
         return float(len(calls))
 
