@@ -33,6 +33,12 @@ class CellPosterior:
         level = float(w.sum())
         return (w / level if level > 0 else w).reshape(self.shape), level
 
+    @classmethod
+    def of(cls, checkpoint) -> "CellPosterior":
+        """The posterior behind a checkpoint's maps: its grid, and the label widths it was trained on."""
+        label = checkpoint.label or {}
+        return cls(*checkpoint.shape, label.get("s_x", 1.0), label.get("s_y", 1.0))
+
     @staticmethod
     def within(pi: np.ndarray, cell: tuple[int, int], tol: tuple[int, int]) -> float:
         """The posterior mass inside the tolerance box (|di| <= tol[0], |dj| <= tol[1]) around ``cell``."""

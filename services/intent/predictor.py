@@ -94,8 +94,7 @@ class IntentPredictor:
         self._warned: set[str] = set()
         self.posterior = None
         if settings.intent.posterior:
-            label = checkpoint.label or {}
-            self.posterior = CellPosterior(*checkpoint.shape, label.get("s_x", 1.0), label.get("s_y", 1.0))
+            self.posterior = CellPosterior.of(checkpoint)
             self.tolerance = (settings.planner.tol_x_cells, settings.planner.tol_y_cells)
 
     def reset(self) -> None:

@@ -159,8 +159,7 @@ class SeparationGuard:
         targets = np.concatenate([tcp_pose(q)[1] + shifts for q in chosen])
         seeds = np.repeat(np.stack(chosen), len(shifts), axis=0)
         q, e = solve_ik(targets, top_down_rotation(self.yaw), seeds, nominal=seeds, iters=20)
-        q[::len(shifts)] = chosen  # each reference as it is (no IK residual)
-        e[::len(shifts)] = 0.0
+        q[::len(shifts)] = chosen  # each reference as it is (no IK residual; always a candidate, below)
         reach = np.hypot(targets[:, 0], targets[:, 1])
         ok = (e < 1e-3) & (reach >= MIN_REACH_M)  # reached, as the definitive action's hovers (algorithms.py)
         if view is not None:

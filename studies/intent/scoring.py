@@ -73,8 +73,7 @@ def settings_for(ckpt: Checkpoint) -> Settings:
 
 
 def run_session(predictor: IntentPredictor, t: np.ndarray, f: np.ndarray, valid: np.ndarray, layout: int) -> LiveRun:
-    label = predictor.ckpt.label or {}
-    posterior = CellPosterior(*predictor.ckpt.shape, label.get("s_x", 1.0), label.get("s_y", 1.0))
+    posterior = CellPosterior.of(predictor.ckpt)
     cells, q = [], {"p_hat": [], "concentration": [], "posterior": []}
     for tk, fk, vk in zip(t, f, valid):
         hm = predictor.step(Features(t=float(tk), f=fk, valid=vk, layout=layout))

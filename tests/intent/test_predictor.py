@@ -171,8 +171,7 @@ def test_with_intent_posterior_each_heatmap_carries_the_posteriors_mass_within_t
     on = [IntentPredictor(settings, ckpt).step(msg) for msg in frames(ds, 0)]
     off = [IntentPredictor(Settings(), ckpt).step(msg) for msg in frames(ds, 0)]
     assert all(h.p_within is None for h in off)
-    label = ckpt.label or {}
-    posterior = CellPosterior(*ckpt.shape, label.get("s_x", 1.0), label.get("s_y", 1.0))
+    posterior = CellPosterior.of(ckpt)
     for h in on[::10]:
         expected = posterior.within(posterior(h.p_bar)[0], tuple(h.cell), (1, 2))
         assert h.p_within == pytest.approx(min(expected, 1.0), abs=1e-6)
